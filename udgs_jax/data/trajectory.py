@@ -134,7 +134,7 @@ def write_tum_trajectory(path: PathLike, trajectory: Trajectory, header: str | N
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    q = rotmat_to_quat_xyzw_np(trajectory.poses_c2w) if len(trajectory) else np.zeros((0, 4))
+    q = rotmat_to_quat_xyzw_np(trajectory.poses_c2w[:, :3, :3]) if len(trajectory) else np.zeros((0, 4))
     t = trajectory.positions
     with open(path, "w", encoding="utf-8") as f:
         f.write(f"# {header}\n" if header else "# timestamp tx ty tz qx qy qz qw\n")
