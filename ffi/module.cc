@@ -1,0 +1,42 @@
+// Python extension that hands the FFI handlers to JAX as PyCapsules.
+//
+// udgs_jax/splatting/_ffi.py imports this module once and registers each capsule with
+// jax.ffi.register_ffi_target; nothing else in the package touches the compiled code.
+#include <Python.h>
+
+#include "xla/ffi/api/c_api.h"
+
+extern "C" XLA_FFI_Error* UdgsRasterizeForwardCpu(XLA_FFI_CallFrame* frame);
+extern "C" XLA_FFI_Error* UdgsRasterizeBackwardCpu(XLA_FFI_CallFrame* frame);
+extern "C" int udgs_rasterizer_abi_version();
+
+namespace {
+
+PyObject* Capsule(void* fn) { return PyCapsule_New(fn, nullptr, nullptr); }
+
+PyObject* Registrations(PyObject*, PyObject*) {
+  PyObject* d = PyDict_New();
+  if (!d) return nullptr;
+  PyObject* fwd = Capsule(reinterpret_cast<void*>(&UdgsRasterizeForwardCpu));
+  PyObject* bwd = Capsule(reinterpret_cast<void*>(&UdgsRasterizeBackwardCpu));
+  PyDict_SetItemString(d, "udgs_rasterize_fwd", fwd);
+  PyDict_SetItemString(d, "udgs_rasterize_bwd", bwd);
+  Py_XDECREF(fwd);
+  Py_XDECREF(bwd);
+  return d;
+}
+
+PyObject* AbiVersion(PyObject*, PyObject*) { return PyLong_FromLong(udgs_rasterizer_abi_version()); }
+
+PyMethodDef kMethods[] = {
+    {"registrations", Registrations, METH_NOARGS, "FFI target name -> PyCapsule (CPU handlers)."},
+    {"abi_version", AbiVersion, METH_NOARGS, "Version of the FFI signature this build implements."},
+    {nullptr, nullptr, 0, nullptr},
+};
+
+PyModuleDef kModule = {PyModuleDef_HEAD_INIT, "_rasterizer_cpu", "udgs-jax CPU tile rasterizer (XLA FFI).", -1,
+                       kMethods};
+
+}  // namespace
+
+PyMODINIT_FUNC PyInit__rasterizer_cpu() { return PyModule_Create(&kModule); }

@@ -1,0 +1,556 @@
+// Tile rasterizer for 3D Gaussian splatting: the CPU kernel behind udgs_jax.render.
+//
+// Only the 2D stage lives here: projection (means, EWA covariances, culling, tile
+// rectangles) is done in JAX so that autodiff carries it to the means, scales, rotations
+// and the camera pose. This file blends the projected Gaussians front to back per 16x16
+// tile (forward) and walks the same lists back to front for the hand-written backward
+// pass (gradients w.r.t. 2D means, conics, opacities and per-Gaussian features).
+//
+// Conventions (those of 3DGS; see udgs_jax/splatting/reference.py for the same maths in
+// plain JAX, which the tests compare this kernel against):
+//   d = (px - mx, py - my)                pixel (px, py) evaluated at the integer point
+//   power = -0.5 (a dx^2 + c dy^2) - b dx dy,  skipped where power > 0
+//   alpha = min(0.99, o exp(power)),            skipped where alpha < 1/255
+//   a pixel stops before the Gaussian that would take its transmittance below 1e-4
+//   out[f] = sum_i feat_i[f] alpha_i T_i  (black background),  T_final = prod (1 - alpha_i)
+//
+// Features are generic ([N, F]): udgs_jax renders colour and camera depth together as
+// F = 4, so that depth is the paper's Eq. 5 and colour its Eq. 3 in one pass.
+//
+// Exact culling inside a tile: a pixel can only reach alpha >= 1/255 inside the ellipse
+// d^T conic d <= 2 log(255 o), whose half extents are sqrt(2 log(255 o) Sigma_xx) and
+// sqrt(2 log(255 o) Sigma_yy). Each Gaussian is therefore evaluated on that box (plus
+// one pixel of slack for rounding) intersected with the tile, which gives the same image
+// as evaluating all 256 pixels, several times faster for small splats.
+//
+// The number of tile intersections is data dependent; the CPU allocates it freely inside
+// the handler. The forward pass returns the depth order of the Gaussians as a residual so
+// that the backward pass rebuilds the tile lists in O(intersections) without sorting.
+
+#include <algorithm>
+#include <atomic>
+#include <cmath>
+#include <cstdint>
+#include <cstdlib>
+#include <cstring>
+#include <limits>
+#include <numeric>
+#include <string>
+#include <thread>
+#include <type_traits>
+#include <vector>
+
+#include "xla/ffi/api/ffi.h"
+
+namespace ffi = xla::ffi;
+
+namespace udgs {
+
+constexpr int kTile = 16;
+constexpr int kTilePixels = kTile * kTile;
+
+// Bumped whenever the FFI signature changes; checked from Python to catch stale builds.
+extern "C" int udgs_rasterizer_abi_version() { return 3; }
+
+int NumThreads() {
+  if (const char* env = std::getenv("UDGS_NUM_THREADS")) {
+    int n = std::atoi(env);
+    if (n > 0) return n;
+  }
+  unsigned hc = std::thread::hardware_concurrency();
+  return hc == 0 ? 1 : static_cast<int>(hc);
+}
+
+// Runs fn(worker, item) for item in [0, n) on up to NumThreads() threads, items handed out
+// dynamically (tiles differ a lot in cost).
+template <typename Fn>
+void ParallelFor(int64_t n, int max_workers, Fn&& fn) {
+  int workers = static_cast<int>(std::min<int64_t>(std::max(1, max_workers), std::max<int64_t>(n, 1)));
+  if (workers <= 1) {
+    for (int64_t i = 0; i < n; ++i) fn(0, i);
+    return;
+  }
+  std::atomic<int64_t> next{0};
+  auto body = [&](int w) {
+    for (;;) {
+      int64_t i = next.fetch_add(1, std::memory_order_relaxed);
+      if (i >= n) break;
+      fn(w, i);
+    }
+  };
+  std::vector<std::thread> pool;
+  pool.reserve(workers - 1);
+  for (int w = 1; w < workers; ++w) pool.emplace_back(body, w);
+  body(0);
+  for (auto& t : pool) t.join();
+}
+
+struct Rect {
+  int x0, y0, x1, y1;  // tile indices, half-open
+  bool empty() const { return x0 >= x1 || y0 >= y1; }
+};
+
+inline Rect ClampedRect(const int32_t* rects, int64_t g, int tiles_x, int tiles_y) {
+  Rect r{rects[4 * g + 0], rects[4 * g + 1], rects[4 * g + 2], rects[4 * g + 3]};
+  r.x0 = std::clamp(r.x0, 0, tiles_x);
+  r.x1 = std::clamp(r.x1, 0, tiles_x);
+  r.y0 = std::clamp(r.y0, 0, tiles_y);
+  r.y1 = std::clamp(r.y1, 0, tiles_y);
+  return r;
+}
+
+// Sort key that orders floats (including negatives) as unsigned integers.
+template <typename T>
+inline uint64_t SortableKey(T v) {
+  if constexpr (std::is_same_v<T, float>) {
+    uint32_t u;
+    std::memcpy(&u, &v, sizeof(u));
+    u = (u & 0x80000000u) ? ~u : (u | 0x80000000u);
+    return u;
+  } else {
+    uint64_t u;
+    std::memcpy(&u, &v, sizeof(u));
+    return (u & 0x8000000000000000ull) ? ~u : (u | 0x8000000000000000ull);
+  }
+}
+
+// Indices of the Gaussians that touch at least one tile, sorted front to back by depth
+// (ties by index, so that the order is deterministic and matches the reference).
+// LSD radix sort on (key, index) pairs: a comparison sort of 200k floats alone costs more
+// than the blending of a small image.
+template <typename T>
+int64_t DepthOrder(int64_t n, const T* depths, const int32_t* rects, int tiles_x, int tiles_y,
+                   int32_t* order) {
+  using Key = std::conditional_t<std::is_same_v<T, float>, uint32_t, uint64_t>;
+  std::vector<Key> keys;
+  std::vector<int32_t> idx;
+  keys.reserve(n);
+  idx.reserve(n);
+  for (int64_t g = 0; g < n; ++g) {
+    if (ClampedRect(rects, g, tiles_x, tiles_y).empty()) continue;
+    T z = depths[g];
+    if (!std::isfinite(z)) continue;
+    keys.push_back(static_cast<Key>(SortableKey(z)));
+    idx.push_back(static_cast<int32_t>(g));
+  }
+  const int64_t m = static_cast<int64_t>(idx.size());
+  std::vector<Key> keys2(m);
+  std::vector<int32_t> idx2(m);
+  constexpr int kBits = 11;
+  constexpr int kBuckets = 1 << kBits;
+  constexpr int kPasses = (sizeof(Key) * 8 + kBits - 1) / kBits;
+  std::vector<int64_t> count(kBuckets);
+  for (int pass = 0; pass < kPasses; ++pass) {
+    const int shift = pass * kBits;
+    std::fill(count.begin(), count.end(), 0);
+    for (int64_t i = 0; i < m; ++i) ++count[(keys[i] >> shift) & (kBuckets - 1)];
+    // Skip passes where every key falls into one bucket (common for the high bits).
+    if (std::any_of(count.begin(), count.end(), [m](int64_t c) { return c == m; })) continue;
+    int64_t sum = 0;
+    for (int b = 0; b < kBuckets; ++b) {
+      int64_t c = count[b];
+      count[b] = sum;
+      sum += c;
+    }
+    for (int64_t i = 0; i < m; ++i) {
+      int64_t dst = count[(keys[i] >> shift) & (kBuckets - 1)]++;
+      keys2[dst] = keys[i];
+      idx2[dst] = idx[i];
+    }
+    keys.swap(keys2);
+    idx.swap(idx2);
+  }
+  std::copy(idx.begin(), idx.end(), order);
+  std::fill(order + m, order + n, -1);
+  return m;
+}
+
+// Per-tile lists of Gaussian indices, each front to back (filled in depth order).
+struct TileLists {
+  std::vector<int64_t> offsets;  // [tiles + 1]
+  std::vector<int32_t> ids;
+};
+
+TileLists BuildTileLists(const int32_t* order, int64_t n, const int32_t* rects, int tiles_x, int tiles_y) {
+  TileLists lists;
+  const int64_t tiles = static_cast<int64_t>(tiles_x) * tiles_y;
+  lists.offsets.assign(tiles + 1, 0);
+  int64_t m = 0;
+  while (m < n && order[m] >= 0) ++m;
+  for (int64_t k = 0; k < m; ++k) {
+    Rect r = ClampedRect(rects, order[k], tiles_x, tiles_y);
+    for (int ty = r.y0; ty < r.y1; ++ty)
+      for (int tx = r.x0; tx < r.x1; ++tx) ++lists.offsets[static_cast<int64_t>(ty) * tiles_x + tx + 1];
+  }
+  for (int64_t t = 0; t < tiles; ++t) lists.offsets[t + 1] += lists.offsets[t];
+  lists.ids.resize(lists.offsets[tiles]);
+  std::vector<int64_t> fill(lists.offsets.begin(), lists.offsets.end() - 1);
+  for (int64_t k = 0; k < m; ++k) {
+    const int32_t g = order[k];
+    Rect r = ClampedRect(rects, g, tiles_x, tiles_y);
+    for (int ty = r.y0; ty < r.y1; ++ty)
+      for (int tx = r.x0; tx < r.x1; ++tx) lists.ids[fill[static_cast<int64_t>(ty) * tiles_x + tx]++] = g;
+  }
+  return lists;
+}
+
+// A projected Gaussian as the blending loop needs it.
+template <typename T>
+struct Splat {
+  T mx, my, a, b, c, o;
+  int px0, py0, px1, py1;  // inclusive pixel box where alpha >= 1/255 is possible
+  bool live;
+};
+
+template <typename T>
+inline Splat<T> LoadSplat(const T* means2d, const T* conics, const T* opac, int32_t g, int x0, int y0,
+                          int x1, int y1) {
+  Splat<T> s;
+  s.mx = means2d[2 * g];
+  s.my = means2d[2 * g + 1];
+  s.a = conics[3 * g];
+  s.b = conics[3 * g + 1];
+  s.c = conics[3 * g + 2];
+  s.o = opac[g];
+  s.live = false;
+  const T det = s.a * s.c - s.b * s.b;
+  const T k2 = T(2) * std::log(T(255) * s.o);  // NaN or <= 0 when o is too small
+  if (!(k2 > T(0)) || !std::isfinite(s.mx) || !std::isfinite(s.my)) return s;
+  T ex, ey;
+  if (det > T(0) && s.a > T(0) && s.c > T(0)) {
+    ex = std::sqrt(k2 * s.c / det) + T(1);
+    ey = std::sqrt(k2 * s.a / det) + T(1);
+  } else {  // Not positive definite (never from our projection): evaluate the whole tile.
+    ex = ey = std::numeric_limits<T>::infinity();
+  }
+  const T fx0 = std::max<T>(T(x0), std::floor(s.mx - ex));
+  const T fx1 = std::min<T>(T(x1), std::ceil(s.mx + ex));
+  const T fy0 = std::max<T>(T(y0), std::floor(s.my - ey));
+  const T fy1 = std::min<T>(T(y1), std::ceil(s.my + ey));
+  if (!(fx0 <= fx1) || !(fy0 <= fy1)) return s;
+  s.px0 = static_cast<int>(fx0);
+  s.px1 = static_cast<int>(fx1);
+  s.py0 = static_cast<int>(fy0);
+  s.py1 = static_cast<int>(fy1);
+  s.live = true;
+  return s;
+}
+
+constexpr double kMinAlpha = 1.0 / 255.0;
+constexpr double kMaxAlpha = 0.99;
+constexpr double kMinTransmittance = 1e-4;
+
+// ---------------------------------------------------------------------------------------
+// Forward
+
+template <typename T>
+void Forward(int64_t n, int64_t F, int W, int H, const T* means2d, const T* conics, const T* opac,
+             const T* feats, const T* depths, const int32_t* rects, T* out, T* final_t, int32_t* last,
+             int32_t* n_touched, int32_t* order) {
+  const int tiles_x = (W + kTile - 1) / kTile, tiles_y = (H + kTile - 1) / kTile;
+  DepthOrder<T>(n, depths, rects, tiles_x, tiles_y, order);
+  TileLists lists = BuildTileLists(order, n, rects, tiles_x, tiles_y);
+  std::fill(n_touched, n_touched + n, 0);
+
+  const int64_t tiles = static_cast<int64_t>(tiles_x) * tiles_y;
+  ParallelFor(tiles, NumThreads(), [&](int, int64_t tile) {
+    const int tx = static_cast<int>(tile % tiles_x), ty = static_cast<int>(tile / tiles_x);
+    const int x0 = tx * kTile, y0 = ty * kTile;
+    const int x1 = std::min(x0 + kTile, W) - 1, y1 = std::min(y0 + kTile, H) - 1;
+    const int npix = (x1 - x0 + 1) * (y1 - y0 + 1);
+    T trans[kTilePixels];
+    T acc[kTilePixels * 8];
+    std::vector<T> acc_big;
+    T* accp = acc;
+    if (F > 8) {
+      acc_big.assign(kTilePixels * F, T(0));
+      accp = acc_big.data();
+    } else {
+      std::fill(acc, acc + kTilePixels * F, T(0));
+    }
+    int32_t last_k[kTilePixels];
+    bool done[kTilePixels];
+    std::fill(trans, trans + kTilePixels, T(1));
+    std::fill(last_k, last_k + kTilePixels, 0);
+    std::fill(done, done + kTilePixels, false);
+    int ndone = 0;
+
+    const int64_t begin = lists.offsets[tile], end = lists.offsets[tile + 1];
+    std::vector<int32_t> touched(end - begin, 0);
+    for (int64_t k = begin; k < end && ndone < npix; ++k) {
+      const int32_t g = lists.ids[k];
+      const Splat<T> s = LoadSplat(means2d, conics, opac, g, x0, y0, x1, y1);
+      if (!s.live) continue;
+      const T* f = feats + g * F;
+      int32_t hits = 0;
+      for (int py = s.py0; py <= s.py1; ++py) {
+        const T dy = T(py) - s.my;
+        for (int px = s.px0; px <= s.px1; ++px) {
+          const int p = (py - y0) * kTile + (px - x0);
+          if (done[p]) continue;
+          const T dx = T(px) - s.mx;
+          const T power = T(-0.5) * (s.a * dx * dx + s.c * dy * dy) - s.b * dx * dy;
+          if (power > T(0)) continue;
+          const T alpha = std::min(T(kMaxAlpha), s.o * std::exp(power));
+          if (alpha < T(kMinAlpha)) continue;
+          const T test_t = trans[p] * (T(1) - alpha);
+          if (test_t < T(kMinTransmittance)) {
+            done[p] = true;
+            ++ndone;
+            continue;
+          }
+          const T w = alpha * trans[p];
+          T* ap = accp + p * F;
+          for (int64_t j = 0; j < F; ++j) ap[j] += f[j] * w;
+          trans[p] = test_t;
+          last_k[p] = static_cast<int32_t>(k - begin + 1);
+          ++hits;
+        }
+      }
+      touched[k - begin] = hits;
+    }
+    for (int py = y0; py <= y1; ++py)
+      for (int px = x0; px <= x1; ++px) {
+        const int p = (py - y0) * kTile + (px - x0);
+        const int64_t o = static_cast<int64_t>(py) * W + px;
+        final_t[o] = trans[p];
+        last[o] = last_k[p];
+        std::copy(accp + p * F, accp + (p + 1) * F, out + o * F);
+      }
+    for (int64_t k = begin; k < end; ++k)
+      if (touched[k - begin])
+        __atomic_fetch_add(&n_touched[lists.ids[k]], touched[k - begin], __ATOMIC_RELAXED);
+  });
+}
+
+// ---------------------------------------------------------------------------------------
+// Backward
+
+template <typename T>
+void Backward(int64_t n, int64_t F, int W, int H, const T* means2d, const T* conics, const T* opac,
+              const T* feats, const int32_t* rects, const int32_t* order, const T* final_t,
+              const int32_t* last, const T* g_out, const T* g_alpha, T* g_means2d, T* g_conics,
+              T* g_opac, T* g_feats) {
+  const int tiles_x = (W + kTile - 1) / kTile, tiles_y = (H + kTile - 1) / kTile;
+  TileLists lists = BuildTileLists(order, n, rects, tiles_x, tiles_y);
+  const int64_t tiles = static_cast<int64_t>(tiles_x) * tiles_y;
+  const int workers = static_cast<int>(std::max<int64_t>(1, std::min<int64_t>(NumThreads(), tiles)));
+  // Gaussians straddling tiles are handled by several workers: each accumulates into its
+  // own buffer, summed at the end (deterministic per worker count, no atomics on floats).
+  const int64_t stride = 6 + F;  // mx, my, a, b, c, o, feats...
+  std::vector<std::vector<T>> grads(workers);
+
+  ParallelFor(tiles, workers, [&](int w, int64_t tile) {
+    std::vector<T>& gbuf = grads[w];
+    if (gbuf.empty()) gbuf.assign(n * stride, T(0));
+    const int tx = static_cast<int>(tile % tiles_x), ty = static_cast<int>(tile / tiles_x);
+    const int x0 = tx * kTile, y0 = ty * kTile;
+    const int x1 = std::min(x0 + kTile, W) - 1, y1 = std::min(y0 + kTile, H) - 1;
+    T trans[kTilePixels], tfinal[kTilePixels], ga[kTilePixels];
+    std::vector<T> rest(kTilePixels * F, T(0)), gpix(kTilePixels * F, T(0));
+    int32_t last_k[kTilePixels];
+    std::fill(last_k, last_k + kTilePixels, 0);
+    int32_t max_last = 0;
+    for (int py = y0; py <= y1; ++py)
+      for (int px = x0; px <= x1; ++px) {
+        const int p = (py - y0) * kTile + (px - x0);
+        const int64_t o = static_cast<int64_t>(py) * W + px;
+        trans[p] = tfinal[p] = final_t[o];
+        ga[p] = g_alpha[o];
+        last_k[p] = last[o];
+        max_last = std::max(max_last, last_k[p]);
+        std::copy(g_out + o * F, g_out + (o + 1) * F, gpix.begin() + p * F);
+      }
+    const int64_t begin = lists.offsets[tile];
+    std::vector<T> gf(F);
+    for (int64_t kk = max_last - 1; kk >= 0; --kk) {
+      const int32_t g = lists.ids[begin + kk];
+      const Splat<T> s = LoadSplat(means2d, conics, opac, g, x0, y0, x1, y1);
+      if (!s.live) continue;
+      const T* f = feats + g * F;
+      T gmx = 0, gmy = 0, gca = 0, gcb = 0, gcc = 0, gop = 0;
+      std::fill(gf.begin(), gf.end(), T(0));
+      bool any = false;
+      for (int py = s.py0; py <= s.py1; ++py) {
+        const T dy = T(py) - s.my;
+        for (int px = s.px0; px <= s.px1; ++px) {
+          const int p = (py - y0) * kTile + (px - x0);
+          if (kk >= last_k[p]) continue;
+          const T dx = T(px) - s.mx;
+          const T power = T(-0.5) * (s.a * dx * dx + s.c * dy * dy) - s.b * dx * dy;
+          if (power > T(0)) continue;
+          const T gauss = std::exp(power);
+          const T raw = s.o * gauss;
+          const T alpha = std::min(T(kMaxAlpha), raw);
+          if (alpha < T(kMinAlpha)) continue;
+          any = true;
+          const T one_minus = T(1) - alpha;
+          const T t_before = trans[p] / one_minus;
+          const T w = alpha * t_before;
+          T* rp = rest.data() + p * F;
+          const T* gp = gpix.data() + p * F;
+          T dl_dalpha = ga[p] * tfinal[p] / one_minus;
+          for (int64_t j = 0; j < F; ++j) {
+            gf[j] += w * gp[j];
+            dl_dalpha += gp[j] * (f[j] - rp[j]) * t_before;
+            rp[j] = alpha * f[j] + one_minus * rp[j];
+          }
+          trans[p] = t_before;
+          if (raw <= T(kMaxAlpha)) {
+            gop += dl_dalpha * gauss;
+            const T dl_dpower = dl_dalpha * raw;
+            gca += T(-0.5) * dx * dx * dl_dpower;
+            gcb += -dx * dy * dl_dpower;
+            gcc += T(-0.5) * dy * dy * dl_dpower;
+            gmx += (s.a * dx + s.b * dy) * dl_dpower;
+            gmy += (s.c * dy + s.b * dx) * dl_dpower;
+          }
+        }
+      }
+      if (!any) continue;
+      T* gb = gbuf.data() + static_cast<int64_t>(g) * stride;
+      gb[0] += gmx;
+      gb[1] += gmy;
+      gb[2] += gca;
+      gb[3] += gcb;
+      gb[4] += gcc;
+      gb[5] += gop;
+      for (int64_t j = 0; j < F; ++j) gb[6 + j] += gf[j];
+    }
+  });
+
+  // Sum the workers' buffers (in parallel over Gaussians).
+  const int64_t chunk = 4096;
+  ParallelFor((n + chunk - 1) / chunk, workers, [&](int, int64_t c) {
+    const int64_t g0 = c * chunk, g1 = std::min(n, g0 + chunk);
+    for (int64_t g = g0; g < g1; ++g) {
+      T acc[6] = {0, 0, 0, 0, 0, 0};
+      for (int64_t j = 0; j < F; ++j) g_feats[g * F + j] = T(0);
+      for (const auto& gbuf : grads) {
+        if (gbuf.empty()) continue;
+        const T* gb = gbuf.data() + g * stride;
+        for (int j = 0; j < 6; ++j) acc[j] += gb[j];
+        for (int64_t j = 0; j < F; ++j) g_feats[g * F + j] += gb[6 + j];
+      }
+      g_means2d[2 * g] = acc[0];
+      g_means2d[2 * g + 1] = acc[1];
+      g_conics[3 * g] = acc[2];
+      g_conics[3 * g + 1] = acc[3];
+      g_conics[3 * g + 2] = acc[4];
+      g_opac[g] = acc[5];
+    }
+  });
+}
+
+// ---------------------------------------------------------------------------------------
+// FFI handlers
+
+ffi::Error CheckShapes(const ffi::AnyBuffer& means2d, const ffi::AnyBuffer& conics, const ffi::AnyBuffer& opac,
+                       const ffi::AnyBuffer& feats, const ffi::AnyBuffer& depths, ffi::Buffer<ffi::S32> rects,
+                       int64_t* n, int64_t* F) {
+  auto md = means2d.dimensions();
+  auto fd = feats.dimensions();
+  if (md.size() != 2 || md[1] != 2) return ffi::Error::InvalidArgument("means2d must be [N, 2]");
+  *n = md[0];
+  if (fd.size() != 2 || fd[0] != *n) return ffi::Error::InvalidArgument("features must be [N, F]");
+  *F = fd[1];
+  if (conics.element_count() != static_cast<size_t>(3 * *n)) return ffi::Error::InvalidArgument("conics must be [N, 3]");
+  if (opac.element_count() != static_cast<size_t>(*n)) return ffi::Error::InvalidArgument("opacities must be [N]");
+  if (depths.element_count() != static_cast<size_t>(*n)) return ffi::Error::InvalidArgument("depths must be [N]");
+  if (rects.element_count() != static_cast<size_t>(4 * *n)) return ffi::Error::InvalidArgument("rects must be [N, 4]");
+  auto dt = means2d.element_type();
+  if (dt != ffi::F32 && dt != ffi::F64) return ffi::Error::InvalidArgument("rasterizer supports float32 and float64");
+  for (const ffi::AnyBuffer* b : {&conics, &opac, &feats, &depths})
+    if (b->element_type() != dt) return ffi::Error::InvalidArgument("all float inputs must share one dtype");
+  return ffi::Error::Success();
+}
+
+ffi::Error ForwardImpl(ffi::AnyBuffer means2d, ffi::AnyBuffer conics, ffi::AnyBuffer opac, ffi::AnyBuffer feats,
+                       ffi::AnyBuffer depths, ffi::Buffer<ffi::S32> rects, int64_t width, int64_t height,
+                       ffi::Result<ffi::AnyBuffer> out, ffi::Result<ffi::AnyBuffer> final_t,
+                       ffi::Result<ffi::Buffer<ffi::S32>> last, ffi::Result<ffi::Buffer<ffi::S32>> n_touched,
+                       ffi::Result<ffi::Buffer<ffi::S32>> order) {
+  int64_t n, F;
+  if (auto e = CheckShapes(means2d, conics, opac, feats, depths, rects, &n, &F); !e.success()) return e;
+  if (width <= 0 || height <= 0) return ffi::Error::InvalidArgument("image size must be positive");
+  const int W = static_cast<int>(width), H = static_cast<int>(height);
+  if (means2d.element_type() == ffi::F32) {
+    Forward<float>(n, F, W, H, means2d.typed_data<float>(), conics.typed_data<float>(), opac.typed_data<float>(),
+                   feats.typed_data<float>(), depths.typed_data<float>(), rects.typed_data(),
+                   out->typed_data<float>(), final_t->typed_data<float>(), last->typed_data(),
+                   n_touched->typed_data(), order->typed_data());
+  } else {
+    Forward<double>(n, F, W, H, means2d.typed_data<double>(), conics.typed_data<double>(),
+                    opac.typed_data<double>(), feats.typed_data<double>(), depths.typed_data<double>(),
+                    rects.typed_data(), out->typed_data<double>(), final_t->typed_data<double>(),
+                    last->typed_data(), n_touched->typed_data(), order->typed_data());
+  }
+  return ffi::Error::Success();
+}
+
+ffi::Error BackwardImpl(ffi::AnyBuffer means2d, ffi::AnyBuffer conics, ffi::AnyBuffer opac, ffi::AnyBuffer feats,
+                        ffi::AnyBuffer depths, ffi::Buffer<ffi::S32> rects, ffi::Buffer<ffi::S32> order,
+                        ffi::AnyBuffer final_t, ffi::Buffer<ffi::S32> last, ffi::AnyBuffer g_out,
+                        ffi::AnyBuffer g_alpha, int64_t width, int64_t height,
+                        ffi::Result<ffi::AnyBuffer> g_means2d, ffi::Result<ffi::AnyBuffer> g_conics,
+                        ffi::Result<ffi::AnyBuffer> g_opac, ffi::Result<ffi::AnyBuffer> g_feats) {
+  int64_t n, F;
+  if (auto e = CheckShapes(means2d, conics, opac, feats, depths, rects, &n, &F); !e.success()) return e;
+  const int W = static_cast<int>(width), H = static_cast<int>(height);
+  if (g_out.element_count() != static_cast<size_t>(W) * H * F)
+    return ffi::Error::InvalidArgument("output cotangent must be [H, W, F]");
+  if (means2d.element_type() == ffi::F32) {
+    Backward<float>(n, F, W, H, means2d.typed_data<float>(), conics.typed_data<float>(), opac.typed_data<float>(),
+                    feats.typed_data<float>(), rects.typed_data(), order.typed_data(),
+                    final_t.typed_data<float>(), last.typed_data(), g_out.typed_data<float>(),
+                    g_alpha.typed_data<float>(), g_means2d->typed_data<float>(), g_conics->typed_data<float>(),
+                    g_opac->typed_data<float>(), g_feats->typed_data<float>());
+  } else {
+    Backward<double>(n, F, W, H, means2d.typed_data<double>(), conics.typed_data<double>(),
+                     opac.typed_data<double>(), feats.typed_data<double>(), rects.typed_data(),
+                     order.typed_data(), final_t.typed_data<double>(), last.typed_data(),
+                     g_out.typed_data<double>(), g_alpha.typed_data<double>(), g_means2d->typed_data<double>(),
+                     g_conics->typed_data<double>(), g_opac->typed_data<double>(), g_feats->typed_data<double>());
+  }
+  return ffi::Error::Success();
+}
+
+}  // namespace udgs
+
+XLA_FFI_DEFINE_HANDLER_SYMBOL(UdgsRasterizeForwardCpu, udgs::ForwardImpl,
+                              ffi::Ffi::Bind()
+                                  .Arg<ffi::AnyBuffer>()        // means2d [N, 2]
+                                  .Arg<ffi::AnyBuffer>()        // conics [N, 3]
+                                  .Arg<ffi::AnyBuffer>()        // opacities [N]
+                                  .Arg<ffi::AnyBuffer>()        // features [N, F]
+                                  .Arg<ffi::AnyBuffer>()        // depths [N] (sort key)
+                                  .Arg<ffi::Buffer<ffi::S32>>()  // tile rects [N, 4]
+                                  .Attr<int64_t>("width")
+                                  .Attr<int64_t>("height")
+                                  .Ret<ffi::AnyBuffer>()         // out [H, W, F]
+                                  .Ret<ffi::AnyBuffer>()         // final transmittance [H, W]
+                                  .Ret<ffi::Buffer<ffi::S32>>()  // last contributor + 1 [H, W]
+                                  .Ret<ffi::Buffer<ffi::S32>>()  // pixels touched [N]
+                                  .Ret<ffi::Buffer<ffi::S32>>()  // depth order [N] (-1 padded)
+);
+
+XLA_FFI_DEFINE_HANDLER_SYMBOL(UdgsRasterizeBackwardCpu, udgs::BackwardImpl,
+                              ffi::Ffi::Bind()
+                                  .Arg<ffi::AnyBuffer>()        // means2d
+                                  .Arg<ffi::AnyBuffer>()        // conics
+                                  .Arg<ffi::AnyBuffer>()        // opacities
+                                  .Arg<ffi::AnyBuffer>()        // features
+                                  .Arg<ffi::AnyBuffer>()        // depths
+                                  .Arg<ffi::Buffer<ffi::S32>>()  // rects
+                                  .Arg<ffi::Buffer<ffi::S32>>()  // order (forward residual)
+                                  .Arg<ffi::AnyBuffer>()        // final transmittance
+                                  .Arg<ffi::Buffer<ffi::S32>>()  // last contributor
+                                  .Arg<ffi::AnyBuffer>()        // d loss / d out [H, W, F]
+                                  .Arg<ffi::AnyBuffer>()        // d loss / d alpha [H, W]
+                                  .Attr<int64_t>("width")
+                                  .Attr<int64_t>("height")
+                                  .Ret<ffi::AnyBuffer>()  // d means2d
+                                  .Ret<ffi::AnyBuffer>()  // d conics
+                                  .Ret<ffi::AnyBuffer>()  // d opacities
+                                  .Ret<ffi::AnyBuffer>()  // d features
+);
