@@ -324,40 +324,44 @@ class TumSequence:
         self.distortion = np.zeros(5) if distortion is None else np.asarray(distortion, np.float64)
         self.undistort = bool(np.any(self.distortion != 0)) if undistort is None else bool(undistort)
 
-        rgb_list = self._checked_list("rgb.txt")
-        if not rgb_list:
+        rgb_all = self._checked_list("rgb.txt")
+        if not rgb_all:
             raise DataError(f"{self.path / 'rgb.txt'}: lists no images")
-        rgb_list = rgb_list[:: self.stride]
+        all_ts = np.array([t for t, _ in rgb_all], np.float64)
+        # Striding and truncation select from the whole list; association is checked on the
+        # whole list too, so that a short prefix without ground truth is not an error.
+        keep = np.arange(len(rgb_all))[:: self.stride]
         if max_frames is not None:
-            rgb_list = rgb_list[: int(max_frames)]
-        self._rgb_ts = np.array([t for t, _ in rgb_list], np.float64)
-        self._rgb_paths = [p for _, p in rgb_list]
+            keep = keep[: int(max_frames)]
+        self._rgb_ts = all_ts[keep]
+        self._rgb_paths = [rgb_all[i][1] for i in keep]
 
-        self._depth_paths: list[Optional[Path]] = [None] * len(rgb_list)
+        self._depth_paths: list[Optional[Path]] = [None] * len(keep)
         if (self.path / "depth.txt").is_file():
             depth_list = self._checked_list("depth.txt")
-            idx = associate_nearest(self._rgb_ts, np.array([t for t, _ in depth_list]), self.tolerance)
+            idx = associate_nearest(all_ts, np.array([t for t, _ in depth_list]), self.tolerance)
             if depth_list and np.all(idx < 0):
                 raise DataError(
                     f"{self.path / 'depth.txt'}: no depth image within {self.tolerance} s of any "
-                    f"of the {len(rgb_list)} RGB frames (empty association)"
+                    f"of the {len(rgb_all)} RGB frames (empty association)"
                 )
-            self._depth_paths = [depth_list[i][1] if i >= 0 else None for i in idx]
+            self._depth_paths = [depth_list[i][1] if i >= 0 else None for i in idx[keep]]
 
         self.gt_trajectory: Optional[Trajectory] = None
-        self._gt_index = np.full(len(rgb_list), -1, np.int64)
+        self._gt_index = np.full(len(keep), -1, np.int64)
         gt_path = self.path / "groundtruth.txt"
         if gt_path.is_file():
             try:
                 self.gt_trajectory = read_tum_trajectory(gt_path)
             except TrajectoryError as e:
                 raise DataError(str(e)) from None
-            self._gt_index = associate_nearest(self._rgb_ts, self.gt_trajectory.timestamps, self.gt_tolerance)
-            if len(self.gt_trajectory) and np.all(self._gt_index < 0):
+            gidx = associate_nearest(all_ts, self.gt_trajectory.timestamps, self.gt_tolerance)
+            if len(self.gt_trajectory) and np.all(gidx < 0):
                 raise DataError(
                     f"{gt_path}: no ground-truth pose within {self.gt_tolerance} s of any of the "
-                    f"{len(rgb_list)} RGB frames (empty association; timestamps of another sequence?)"
+                    f"{len(rgb_all)} RGB frames (empty association; timestamps of another sequence?)"
                 )
+            self._gt_index = gidx[keep]
 
         self._undistorter = Undistorter.create(camera, self.distortion) if self.undistort else None
         w = int(round(camera.width * self.scale))
