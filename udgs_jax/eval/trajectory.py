@@ -153,11 +153,15 @@ class RpeResult:
     delta: int
 
 
-def rpe(est: Trajectory, gt: Trajectory, delta: int = 1, scale: float = 1.0, max_diff: float = 0.01) -> RpeResult:
-    """RPE like ``evo_rpe tum gt est --delta D --delta_unit f`` (full relation).
+def rpe(
+    est: Trajectory, gt: Trajectory, delta: int = 1, scale: float = 1.0, max_diff: float = 0.01, all_pairs: bool = False
+) -> RpeResult:
+    """RPE like ``evo_rpe tum gt est --delta D --delta_unit f [--all_pairs]``.
 
-    ``E_i = (G_i^-1 G_{i+d})^-1 (P_i^-1 P_{i+d})``; ``scale`` multiplies estimated
-    translations first (pass ``ate(..., 'sim3').scale`` for monocular estimates).
+    ``E_i = (G_i^-1 G_j)^-1 (P_i^-1 P_j)`` over associated poses ``j = i + delta``: like
+    evo, consecutive pairs ``(0, d), (d, 2d), ...`` unless ``all_pairs``. ``scale``
+    multiplies estimated translations first (pass ``ate(..., 'sim3').scale`` for
+    monocular estimates).
     """
     ie, ig = associate_trajectories(est, gt, max_diff)
     if ie.size <= delta:
@@ -165,12 +169,20 @@ def rpe(est: Trajectory, gt: Trajectory, delta: int = 1, scale: float = 1.0, max
     P = np.array(est.poses_c2w[ie], copy=True)
     P[:, :3, 3] *= scale
     G = gt.poses_c2w[ig]
-    rel_p = np.linalg.inv(P[:-delta]) @ P[delta:]
-    rel_g = np.linalg.inv(G[:-delta]) @ G[delta:]
+    n = ie.size
+    i = np.arange(n - delta) if all_pairs else np.arange(0, n, delta)[:-1]
+    j = i + delta
+    j = j[j < n]
+    i = i[: j.size]
+    rel_p = np.linalg.inv(P[i]) @ P[j]
+    rel_g = np.linalg.inv(G[i]) @ G[j]
     E = np.linalg.inv(rel_g) @ rel_p
     te = np.linalg.norm(E[:, :3, 3], axis=1)
-    cos = np.clip((np.trace(E[:, :3, :3], axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)
-    re = np.degrees(np.arccos(cos))
+    # atan2 of sin and cos: arccos alone loses precision near zero angle.
+    Re = E[:, :3, :3]
+    cos = (np.trace(Re, axis1=1, axis2=2) - 1.0) / 2.0
+    w = np.stack([Re[:, 2, 1] - Re[:, 1, 2], Re[:, 0, 2] - Re[:, 2, 0], Re[:, 1, 0] - Re[:, 0, 1]], -1)
+    re = np.degrees(np.arctan2(0.5 * np.linalg.norm(w, axis=1), cos))
     return RpeResult(
         trans_rmse=float(np.sqrt(np.mean(te**2))),
         rot_rmse=float(np.sqrt(np.mean(re**2))),
