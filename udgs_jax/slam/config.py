@@ -1,0 +1,227 @@
+"""SLAM configuration: one frozen (hashable) dataclass, static under ``jax.jit``.
+
+Every key is documented in :data:`DOCS` (also printed by ``python -m experiments.tum
+--help-config``). YAML files may set any subset; an unknown key is an error that names the
+key and the closest known ones. Defaults follow the paper (Sec. 4) and MonoGS
+(../shared/design/REFERENCE.md) except where a measurement here chose otherwise (noted).
+"""
+from __future__ import annotations
+
+import dataclasses
+import difflib
+from pathlib import Path
+from typing import Any, Mapping, Optional, Union
+
+# key -> documentation (kept next to the defaults below; test_slam_config checks that
+# every field has an entry).
+DOCS: dict[str, str] = {
+    # -- depth --------------------------------------------------------------------------
+    "depth_filter": "Apply the IQR outlier filter (paper Sec. 4.1) to each depth image before use.",
+    "iqr_k": "IQR fence multiplier k: keep depth within [Q1 - k IQR, Q3 + k IQR].",
+    "iqr_mode": "'local' (per-patch quartiles) or 'global' (whole image) IQR statistics.",
+    "iqr_patch": "Patch size in pixels for the local IQR filter.",
+    "min_depth": "Depth values below this (metres) are invalid.",
+    "max_depth": "Depth values above this (metres) are invalid.",
+    "align_depth": "Align each depth prediction to the map before use (beyond the paper): "
+    "'none', 'scale' (robust median ratio) or 'scale_shift' (scale, then least-squares shift on inliers).",
+    # -- tracking -----------------------------------------------------------------------
+    "track_iters": "Maximum Adam iterations per frame in tracking (0 disables tracking: constant velocity only).",
+    "track_min_iters": "Minimum tracking iterations before the early stop may trigger.",
+    "track_stop_eps": "Early stop when the norm of the pose-tangent update falls below this.",
+    "track_lr_trans": "Adam learning rate of the translation part rho of the pose tangent.",
+    "track_lr_rot": "Adam learning rate of the rotation part theta of the pose tangent.",
+    "track_lr_exposure": "Adam learning rate of the per-frame affine exposure (a, b): I' = exp(a) I + b.",
+    "track_scale": "Resolution factor of the tracking renders (1 = full; 0.5 = half width and height; "
+    "coarse tracking is much cheaper on the CPU).",
+    "track_alpha_depth": "Tracking uses the depth term only where rendered opacity exceeds this (MonoGS 0.95).",
+    "rgb_grad_mult": "Tracking photometric mask: image gradient above this times its median (MonoGS 1.1).",
+    "const_velocity": "Start tracking from the constant-velocity prediction (else from the previous pose).",
+    "max_track_loss": "A frame whose final tracking loss exceeds this (or is not finite) is flagged as diverged.",
+    "lambda_color": "Weight lambda of the photometric term in Eq. 10 (1 - lambda on depth).",
+    # -- keyframes ----------------------------------------------------------------------
+    "kf_iou": "New keyframe when covisibility IoU with the last keyframe is below this (and kf_min_dist holds).",
+    "kf_min_dist": "... and translation since the last keyframe exceeds this fraction of its median depth.",
+    "kf_max_dist": "New keyframe whenever translation exceeds this fraction of the median depth.",
+    "kf_max_interval": "New keyframe at the latest after this many frames (0 = no limit).",
+    "window_size": "Keyframes in the local mapping window W_k.",
+    "window_overlap_drop": "A window keyframe whose overlap coefficient with the new one is <= this is dropped.",
+    "n_random_past": "Random past keyframes (outside the window) added to each mapping step, W_r (Eq. 11).",
+    # -- mapping ------------------------------------------------------------------------
+    "init_iters": "Map-only iterations on the first frame (paper Sec. 4.4).",
+    "map_iters_kf": "Mapping iterations after each new keyframe.",
+    "map_iters_frame": "Mapping iterations after each non-keyframe.",
+    "map_views_per_iter": "Keyframes rendered per mapping iteration, sampled from W = W_k u W_r "
+    "(a stochastic estimate of the sum in Eq. 11).",
+    "map_latest_view": "Always include the newest keyframe in each mapping iteration.",
+    "lr_means": "Adam learning rate of the Gaussian means (metres).",
+    "lr_scales": "Adam learning rate of the log scales.",
+    "lr_quats": "Adam learning rate of the rotation quaternions.",
+    "lr_colors": "Adam learning rate of the colours.",
+    "lr_opacity": "Adam learning rate of the opacity logits.",
+    "lr_kf_pose_mult": "Window keyframe poses are refined at this times the tracking rates (MonoGS 0.5).",
+    "optimize_kf_poses": "Refine the window keyframes' poses in mapping (the oldest stays fixed).",
+    "isotropy_weight": "Weight of the isotropy regulariser mean|s - mean(s)|.",
+    "map_alpha_depth": "Mapping depth term uses pixels with valid depth (raw rendered depth, which "
+    "also pulls opacity up); set > 0 to further restrict to rendered opacity above this.",
+    # -- Gaussians ----------------------------------------------------------------------
+    "capacity": "Initial Gaussian capacity (static shapes); doubled (with one re-jit) when full.",
+    "kf_capacity": "Initial keyframe-buffer capacity; doubled when full.",
+    "insert_stride": "Grid spacing in pixels of new Gaussians in low-gradient regions.",
+    "insert_dense_stride": "Grid spacing in pixels where the image gradient is high (adaptive density).",
+    "insert_grad_quantile": "Pixels above this quantile of the gradient magnitude count as high-gradient.",
+    "insert_alpha": "Insert where rendered opacity is below this ...",
+    "insert_depth_err": "... or where |D/alpha - D_obs| exceeds this fraction of D_obs.",
+    "init_opacity": "Opacity of new Gaussians (paper: 0.5).",
+    "init_scale_mult": "Initial isotropic scale = this * grid spacing * depth / focal.",
+    "prune_min_obs": "Gaussians observed in fewer than this many later frames are pruned (paper: 3) ...",
+    "prune_age": "... once this many frames have passed since they were created.",
+    "prune_opacity": "Prune Gaussians whose opacity falls below this (transparent).",
+    "prune_max_scale": "Prune Gaussians whose largest scale exceeds this fraction of the median depth (huge).",
+    # -- run ----------------------------------------------------------------------------
+    "init_pose": "'identity' or 'gt': the first pose (paper Sec. 4.4).",
+    "seed": "PRNG seed (mapping view sampling).",
+    "progress": "Show a progress bar.",
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class SlamConfig:
+    depth_filter: bool = True
+    iqr_k: float = 1.5
+    iqr_mode: str = "local"
+    iqr_patch: int = 32
+    min_depth: float = 0.1
+    max_depth: float = 10.0
+    align_depth: str = "none"
+
+    track_iters: int = 40
+    track_min_iters: int = 5
+    track_stop_eps: float = 1e-4
+    track_lr_trans: float = 0.002
+    track_lr_rot: float = 0.003
+    track_lr_exposure: float = 0.01
+    track_scale: float = 1.0
+    track_alpha_depth: float = 0.95
+    rgb_grad_mult: float = 1.1
+    const_velocity: bool = True
+    max_track_loss: float = 1.0
+    lambda_color: float = 0.9
+
+    kf_iou: float = 0.9
+    kf_min_dist: float = 0.05
+    kf_max_dist: float = 0.08
+    kf_max_interval: int = 10
+    window_size: int = 8
+    window_overlap_drop: float = 0.3
+    n_random_past: int = 2
+
+    init_iters: int = 100
+    map_iters_kf: int = 30
+    map_iters_frame: int = 2
+    map_views_per_iter: int = 2
+    map_latest_view: bool = True
+    lr_means: float = 0.0005
+    lr_scales: float = 0.005
+    lr_quats: float = 0.001
+    lr_colors: float = 0.01
+    lr_opacity: float = 0.05
+    lr_kf_pose_mult: float = 0.5
+    optimize_kf_poses: bool = True
+    isotropy_weight: float = 10.0
+    map_alpha_depth: float = 0.0
+
+    capacity: int = 16384
+    kf_capacity: int = 32
+    insert_stride: int = 4
+    insert_dense_stride: int = 2
+    insert_grad_quantile: float = 0.9
+    insert_alpha: float = 0.5
+    insert_depth_err: float = 0.1
+    init_opacity: float = 0.5
+    init_scale_mult: float = 0.5
+    prune_min_obs: int = 3
+    prune_age: int = 6
+    prune_opacity: float = 0.05
+    prune_max_scale: float = 0.1
+
+    init_pose: str = "identity"
+    seed: int = 0
+    progress: bool = True
+
+    def __post_init__(self) -> None:
+        if self.align_depth not in ("none", "scale", "scale_shift"):
+            raise ValueError(f"align_depth must be none, scale or scale_shift, got {self.align_depth!r}")
+        if self.iqr_mode not in ("local", "global"):
+            raise ValueError(f"iqr_mode must be local or global, got {self.iqr_mode!r}")
+        if self.init_pose not in ("identity", "gt"):
+            raise ValueError(f"init_pose must be identity or gt, got {self.init_pose!r}")
+        if self.window_size < 2:
+            raise ValueError("window_size must be >= 2")
+        if not 0 < self.track_scale <= 1:
+            raise ValueError("track_scale must be in (0, 1]")
+        for k in ("track_iters", "init_iters", "map_iters_kf", "map_iters_frame", "capacity", "kf_capacity"):
+            if getattr(self, k) < 0:
+                raise ValueError(f"{k} must be >= 0")
+
+    def replace(self, **kw: Any) -> "SlamConfig":
+        return dataclasses.replace(self, **kw)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def _coerce(name: str, value: Any) -> Any:
+    field = {f.name: f for f in dataclasses.fields(SlamConfig)}[name]
+    default = field.default
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise ValueError(f"config key {name!r} must be true/false, got {value!r}")
+        return value
+    if isinstance(default, int):
+        if isinstance(value, bool) or not float(value).is_integer():
+            raise ValueError(f"config key {name!r} must be an integer, got {value!r}")
+        return int(value)
+    if isinstance(default, float):
+        if isinstance(value, bool):
+            raise ValueError(f"config key {name!r} must be a number, got {value!r}")
+        return float(value)
+    return str(value)
+
+
+def config_from_dict(d: Mapping[str, Any], base: Optional[SlamConfig] = None) -> SlamConfig:
+    """A config from ``d`` over ``base`` (default: the defaults). Unknown keys raise."""
+    names = [f.name for f in dataclasses.fields(SlamConfig)]
+    for k in d:
+        if k not in names:
+            close = difflib.get_close_matches(k, names, n=3)
+            hint = f"; did you mean {', '.join(close)}?" if close else ""
+            raise ValueError(f"unknown config key {k!r}{hint}")
+    base = base or SlamConfig()
+    return base.replace(**{k: _coerce(k, v) for k, v in d.items()})
+
+
+def load_config(path: Optional[Union[str, Path]] = None, overrides: Optional[Mapping[str, Any]] = None) -> SlamConfig:
+    """Load a YAML config (a flat mapping of keys of :class:`SlamConfig`) plus overrides."""
+    import yaml
+
+    cfg = SlamConfig()
+    if path is not None:
+        with open(path, "r", encoding="utf-8") as f:
+            data = yaml.safe_load(f) or {}
+        if not isinstance(data, dict):
+            raise ValueError(f"{path}: a config file must be a mapping of keys to values")
+        try:
+            cfg = config_from_dict(data, cfg)
+        except ValueError as e:
+            raise ValueError(f"{path}: {e}") from None
+    if overrides:
+        cfg = config_from_dict(overrides, cfg)
+    return cfg
+
+
+def describe() -> str:
+    """Every key with its default and documentation (for --help-config and the README)."""
+    lines = []
+    for f in dataclasses.fields(SlamConfig):
+        lines.append(f"{f.name} (default {f.default!r}): {DOCS[f.name]}")
+    return "\n".join(lines)

@@ -1,0 +1,108 @@
+"""``map_step``: jitted mapping iterations over the keyframe window (paper Eq. 11).
+
+Each call runs ``n_iters`` (traced: one compilation for every count) Adam iterations. The
+optimisation window is ``W = W_k u W_r``: the local window plus ``n_random_past`` random
+past keyframes drawn once per call. Each iteration renders ``map_views_per_iter`` views of
+``W`` (the newest keyframe always, with ``map_latest_view``, the rest sampled uniformly with
+replacement), a stochastic estimate of the sum of Eq. 11 that keeps the per-iteration cost
+fixed on a CPU. The loss is Eq. 10 plus the isotropy regulariser. Gaussians get
+per-group learning rates (``optax.partition``); the window's keyframe poses (except the
+oldest, fixed for gauge) and exposures are refined too, as tangents folded into the poses
+at the end of the call.
+"""
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import optax
+
+from udgs_jax.gaussians import activate
+from udgs_jax.geometry import Camera, se3_exp
+from udgs_jax.slam.config import SlamConfig
+from udgs_jax.slam.losses import isotropy_loss, mapping_loss
+from udgs_jax.slam.state import SlamState, gauss_optimizer, kf_optimizer, kf_params
+from udgs_jax.splatting import render
+
+
+def window_sets(state: SlamState, key, n_random_past: int):
+    """``(views [W + R] int32 (-1 empty), pose_mask [K] bool)`` for one mapping call."""
+    kfs = state.kfs
+    K = kfs.capacity
+    win = state.window
+    in_win = jnp.zeros((K,), bool).at[jnp.where(win >= 0, win, K)].set(True, mode="drop")
+    views = win
+    if n_random_past > 0:
+        past = kfs.used & ~in_win
+        gumbel = jax.random.gumbel(key, (K,))
+        score = jnp.where(past, gumbel, -jnp.inf)
+        top_s, top_i = jax.lax.top_k(score, min(n_random_past, K))
+        views = jnp.concatenate([win, jnp.where(jnp.isfinite(top_s), top_i, -1).astype(jnp.int32)])
+    # gauge: the oldest keyframe of the window stays fixed
+    fi = jnp.where(in_win, kfs.frame_index, jnp.iinfo(jnp.int32).max)
+    oldest = jnp.argmin(fi)
+    pose_mask = in_win & (jnp.arange(K) != oldest)
+    return views, pose_mask, in_win
+
+
+@functools.partial(jax.jit, static_argnames=("cam", "cfg"))
+def map_step(state: SlamState, n_iters, cam: Camera, cfg: SlamConfig) -> tuple[SlamState, jnp.ndarray]:
+    """Run ``n_iters`` mapping iterations; returns ``(state, last loss)``."""
+    key, k_win, k_it = jax.random.split(state.key, 3)
+    views, pose_mask, in_win = window_sets(state, k_win, cfg.n_random_past)
+    view_ok = views >= 0
+    kfs = state.kfs
+    g = state.gmap
+    active = g.active
+    gopt, kopt = gauss_optimizer(cfg), kf_optimizer(cfg)
+    V = max(1, cfg.map_views_per_iter)
+    if not cfg.optimize_kf_poses:
+        pose_mask = jnp.zeros_like(pose_mask)
+
+    def loss_fn(gp, kp, picks):
+        gm = activate(g.with_params(gp))
+        total = 0.0
+        for v in range(V):
+            k = picks[v]
+            tau = jnp.concatenate([kp["rho"][k], kp["theta"][k]])
+            T = se3_exp(tau) @ kfs.poses[k]
+            out = render(*gm, cam, T)
+            rgb = kfs.rgb[k].astype(jnp.float32) / 255.0
+            total = total + mapping_loss(out, rgb, kfs.depth[k], kfs.depth_valid[k], kfs.rgb_valid[k],
+                                         kp["exposure"][k], cfg.lambda_color, cfg.map_alpha_depth)
+        iso = isotropy_loss(gp["log_scales"], active)
+        return total / V + cfg.isotropy_weight * iso
+
+    grad_fn = jax.value_and_grad(loss_fn, argnums=(0, 1))
+    logits = jnp.where(view_ok, 0.0, -jnp.inf)
+    latest = jnp.where(state.latest_kf >= 0, state.latest_kf, 0)
+    m_act = active.astype(jnp.float32)
+    m_pose = pose_mask.astype(jnp.float32)[:, None]
+    m_exp = in_win.astype(jnp.float32)[:, None]
+
+    def body(i, c):
+        gp, kp, go, ko, _ = c
+        ki = jax.random.fold_in(k_it, i)
+        picks = views[jax.random.categorical(ki, logits, shape=(V,))]
+        if cfg.map_latest_view:
+            picks = picks.at[0].set(latest)
+        loss, (gg, kg) = grad_fn(gp, kp, picks)
+        gu, go = gopt.update(gg, go, gp)
+        gu = {k: u * (m_act if u.ndim == 1 else m_act[:, None]) for k, u in gu.items()}
+        ku, ko = kopt.update(kg, ko, kp)
+        ku = {"rho": ku["rho"] * m_pose, "theta": ku["theta"] * m_pose, "exposure": ku["exposure"] * m_exp}
+        return optax.apply_updates(gp, gu), optax.apply_updates(kp, ku), go, ko, loss
+
+    c0 = (g.params(), kf_params(kfs), state.gauss_opt, state.kf_opt, jnp.asarray(0.0, jnp.float32))
+    gp, kp, go, ko, loss = jax.lax.fori_loop(0, n_iters, body, c0)
+    tau = jnp.concatenate([kp["rho"], kp["theta"]], -1)
+    poses = se3_exp(tau) @ kfs.poses
+    new_state = state.replace(
+        gmap=g.with_params(gp),
+        kfs=kfs.replace(poses=poses, exposure=kp["exposure"]),
+        gauss_opt=go,
+        kf_opt=ko,
+        key=key,
+    )
+    return new_state, loss
