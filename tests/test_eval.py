@@ -176,18 +176,15 @@ def test_ssim_mask_selects_region():
 
 
 def test_lpips_unavailable_without_weights(monkeypatch, tmp_path):
-    torch = pytest.importorskip("torch", reason="torch not installed: LPIPS unavailable by import")
-    monkeypatch.setattr(torch.hub, "get_dir", lambda: str(tmp_path))
+    monkeypatch.setenv("UDGS_ALEXNET_WEIGHTS", str(tmp_path / "absent.pth"))
     m = Lpips()
-    if not m.available:
-        assert m(np.zeros((32, 32, 3)), np.zeros((32, 32, 3))) is None
-        assert "unavailable" in m.reason
+    assert not m.available and "unavailable" in m.reason
+    assert m(np.zeros((32, 32, 3)), np.zeros((32, 32, 3))) is None
 
 
 @pytest.mark.slow
 def test_lpips_plumbing_random_weights():
     pytest.importorskip("torch", reason="torch not installed")
-    pytest.importorskip("lpips", reason="lpips not installed")
     m = Lpips(allow_random_weights=True, seed=0)
     assert m.available and m.random_weights
     rng = np.random.default_rng(9)
