@@ -27,6 +27,10 @@ MIN_TRANSMITTANCE = 1e-4
 def rasterize_reference(means2d, conics, opacities, features, depths, rects, width: int, height: int) -> Raster:
     """Same contract as :func:`udgs_jax.splatting.rasterize.rasterize`."""
     dt = jnp.result_type(means2d, conics, opacities, features)
+    means2d, conics, opacities, features, depths = (
+        jnp.asarray(a, dt) for a in (means2d, conics, opacities, features, depths)
+    )
+    rects = jnp.asarray(rects, jnp.int32)
     n, f = features.shape
     py, px = jnp.meshgrid(jnp.arange(height), jnp.arange(width), indexing="ij")
     px, py = px.reshape(-1), py.reshape(-1)

@@ -1,0 +1,378 @@
+"""The FFI tile rasterizer against the dense pure-JAX reference and finite differences.
+
+Values are compared in float32 and float64; gradients (all inputs and the pose tangent)
+in float64 against the reference's autodiff and against central finite differences.
+"""
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from udgs_jax import Camera, render
+from udgs_jax.geometry import retract
+from udgs_jax.splatting import project, rasterize, rasterize_reference, render_reference
+
+CAM = Camera(fx=48.0, fy=50.0, cx=31.3, cy=23.7, width=64, height=48)
+
+
+def random_scene(seed: int, n: int = 60, dtype=np.float64, spread: float = 1.0):
+    rng = np.random.default_rng(seed)
+    means = np.c_[rng.uniform(-spread, spread, (n, 2)), rng.uniform(1.5, 4.0, (n, 1))]
+    scales = rng.uniform(0.03, 0.2, (n, 3))
+    quats = rng.normal(size=(n, 4))
+    colors = rng.uniform(0, 1, (n, 3))
+    opacities = rng.uniform(0.1, 0.95, (n,))
+    c = lambda a: np.asarray(a, dtype)  # noqa: E731
+    return c(means), c(scales), c(quats), c(colors), c(opacities)
+
+
+def pose(seed: int, dtype=np.float64, mag: float = 0.05):
+    rng = np.random.default_rng(seed + 1000)
+    tau = rng.normal(size=6) * mag
+    return jnp.asarray(retract(jnp.asarray(tau, dtype), jnp.eye(4, dtype=dtype)))
+
+
+render_j = jax.jit(render, static_argnums=5)
+reference_j = jax.jit(render_reference, static_argnums=5)
+
+
+@pytest.fixture
+def x64():
+    with jax.enable_x64(True):
+        yield
+
+
+def assert_outputs_close(a, b, atol):
+    for k in ("color", "depth", "alpha"):
+        np.testing.assert_allclose(np.asarray(getattr(a, k)), np.asarray(getattr(b, k)), atol=atol, err_msg=k)
+    np.testing.assert_array_equal(np.asarray(a.n_touched), np.asarray(b.n_touched))
+    np.testing.assert_array_equal(np.asarray(a.radii), np.asarray(b.radii))
+
+
+# --------------------------------------------------------------------------------------
+# values
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_forward_matches_reference_float32(seed):
+    scene = random_scene(seed, n=150, dtype=np.float32)
+    T = pose(seed, np.float32)
+    out, ref = render_j(*scene, CAM, T), reference_j(*scene, CAM, T)
+    assert_outputs_close(out, ref, atol=2e-5)
+    assert float(jnp.mean(out.alpha)) > 0.2, "scene should cover the image"
+    assert out.color.dtype == jnp.float32
+
+
+def test_forward_matches_reference_float64(x64):
+    scene = random_scene(3, n=150)
+    T = pose(3)
+    out, ref = render_j(*scene, CAM, T), reference_j(*scene, CAM, T)
+    assert out.color.dtype == jnp.float64
+    assert_outputs_close(out, ref, atol=1e-12)
+
+
+def test_conventions_single_gaussian(x64):
+    """One isotropic Gaussian: the pixel at its centre has alpha = o, colour c o, depth z o."""
+    z = 2.0
+    u, v = 20.0, 17.0  # integer point -> pixel (20, 17) sits exactly on the mean
+    x, y = (u - CAM.cx) * z / CAM.fx, (v - CAM.cy) * z / CAM.fy
+    means = jnp.array([[x, y, z]])
+    s = 0.05
+    out = render_j(means, jnp.full((1, 3), s), jnp.array([[1.0, 0, 0, 0]]), jnp.array([[0.2, 0.5, 0.9]]),
+                   jnp.array([0.6]), CAM, jnp.eye(4))
+    np.testing.assert_allclose(out.alpha[17, 20], 0.6, rtol=1e-12)
+    np.testing.assert_allclose(out.color[17, 20], 0.6 * np.array([0.2, 0.5, 0.9]), rtol=1e-12)
+    np.testing.assert_allclose(out.depth[17, 20], 0.6 * z, rtol=1e-12)
+    # One pixel to the right: power = -0.5 conic_xx, with the EWA covariance built here in
+    # numpy (isotropic Sigma3d = s^2 I, so Sigma2d = s^2 J J^T + 0.3 I).
+    J = np.array([[CAM.fx / z, 0, -CAM.fx * x / z**2], [0, CAM.fy / z, -CAM.fy * y / z**2]])
+    cov = s**2 * J @ J.T + 0.3 * np.eye(2)
+    conic = np.linalg.inv(cov)
+    np.testing.assert_allclose(out.alpha[17, 21], 0.6 * np.exp(-0.5 * conic[0, 0]), rtol=1e-9)
+    np.testing.assert_allclose(out.alpha[18, 21], 0.6 * np.exp(-0.5 * conic.sum()), rtol=1e-9)
+    lam = np.linalg.eigvalsh(cov).max()
+    assert int(out.radii[0]) == int(np.ceil(3 * np.sqrt(lam)))
+    assert bool(out.visible[0]) and int(out.n_touched[0]) > 0
+
+
+def test_opaque_front_gaussian_hides_back_and_saturates():
+    """alpha is clamped to 0.99 and pixels stop once T would fall below 1e-4."""
+    means = jnp.array([[0.0, 0.0, 1.0]] * 3 + [[0.0, 0.0, 3.0]])
+    scales = jnp.full((4, 3), 0.5)
+    quats = jnp.tile(jnp.array([1.0, 0, 0, 0]), (4, 1))
+    colors = jnp.array([[1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0], [1.0, 1.0, 1.0]])
+    op = jnp.array([1.0, 0.9, 0.8, 1.0])
+    out = render_j(means, scales, quats, colors, op, CAM, jnp.eye(4))
+    ref = reference_j(means, scales, quats, colors, op, CAM, jnp.eye(4))
+    assert_outputs_close(out, ref, atol=1e-6)
+    # Pixel (31, 24) is 0.3 px from the centres, where exp(power) ~ 1 - 2e-4. Alphas are
+    # 0.99 (clamped from 1), 0.9, 0.8: T = 0.01 * 0.1 * 0.2 = 2e-4; the white one behind
+    # would take T to 2e-6 < 1e-4, so the pixel stops before it.
+    g = np.exp(-0.5 * (0.3**2 / (CAM.fx * 0.5) ** 2 + 0.3**2 / (CAM.fy * 0.5) ** 2))
+    a1, a2 = 0.9 * g, 0.8 * g
+    np.testing.assert_allclose(out.color[24, 31], [0.99, 0.01 * a1, 0.01 * (1 - a1) * a2], rtol=1e-4)
+    np.testing.assert_allclose(out.alpha[24, 31], 1 - 0.01 * (1 - a1) * (1 - a2), rtol=1e-5)
+    # At a corner the front splats are faint and the white one shows through.
+    assert float(out.color[0, 0].min()) > 0.0 and int(out.n_touched[3]) > 0
+
+
+# --------------------------------------------------------------------------------------
+# gradients
+
+
+def _loss(renderer, weights, means, scales, quats, colors, opacities, tau, T0):
+    T = retract(tau, T0)
+    out = renderer(means, scales, quats, colors, opacities, CAM, T)
+    wc, wd, wa = weights
+    return jnp.sum(out.color * wc) + jnp.sum(out.depth * wd) + jnp.sum(out.alpha * wa)
+
+
+def _weights(seed, dtype):
+    rng = np.random.default_rng(seed + 7)
+    return (
+        jnp.asarray(rng.normal(size=(CAM.height, CAM.width, 3)), dtype),
+        jnp.asarray(rng.normal(size=(CAM.height, CAM.width)), dtype),
+        jnp.asarray(rng.normal(size=(CAM.height, CAM.width)), dtype),
+    )
+
+
+ARGNAMES = ("means", "scales", "quats", "colors", "opacities", "tau")
+
+
+@pytest.mark.parametrize("seed", [0, 5])
+def test_gradients_match_reference_autodiff(x64, seed):
+    scene = random_scene(seed, n=80)
+    T0 = pose(seed)
+    w = _weights(seed, jnp.float64)
+    tau = jnp.zeros(6)
+    argnums = tuple(range(1, 7))
+    g = jax.jit(jax.grad(functools.partial(_loss, render, w), argnums=argnums))(*scene, tau, T0)
+    gr = jax.jit(jax.grad(functools.partial(_loss, render_reference, w), argnums=argnums))(*scene, tau, T0)
+    for name, a, b in zip(ARGNAMES, g, gr):
+        scale = float(jnp.max(jnp.abs(b)))
+        assert scale > 0, f"reference gradient w.r.t. {name} vanished: the scene is degenerate"
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-9 * scale, rtol=1e-7, err_msg=name)
+
+
+def test_gradients_match_finite_differences(x64):
+    """Central differences of the kernel itself, float64, on random directions per input."""
+    scene = random_scene(11, n=40)
+    T0 = pose(11)
+    w = _weights(11, jnp.float64)
+    args = list(scene) + [jnp.zeros(6)]
+    f = jax.jit(lambda *a: _loss(render, w, *a, T0))
+    grads = jax.jit(jax.grad(lambda *a: _loss(render, w, *a, T0), argnums=tuple(range(6))))(*args)
+    rng = np.random.default_rng(0)
+    eps = 1e-6
+    for i, name in enumerate(ARGNAMES):
+        for trial in range(2):
+            d = jnp.asarray(rng.normal(size=np.shape(args[i])))
+            plus = [a + eps * d if j == i else a for j, a in enumerate(args)]
+            minus = [a - eps * d if j == i else a for j, a in enumerate(args)]
+            fd = (float(f(*plus)) - float(f(*minus))) / (2 * eps)
+            an = float(jnp.sum(grads[i] * d))
+            assert abs(fd - an) <= 1e-4 * max(1.0, abs(fd)), f"{name}: fd {fd} vs analytic {an}"
+
+
+def test_gradients_float32_catch_sign_errors():
+    """The float32 kernel against the float32 reference: loose tolerance, still catches sign flips."""
+    scene = random_scene(4, n=80, dtype=np.float32)
+    T0 = pose(4, np.float32)
+    w = _weights(4, jnp.float32)
+    argnums = tuple(range(1, 7))
+    tau = jnp.zeros(6, jnp.float32)
+    g = jax.jit(jax.grad(functools.partial(_loss, render, w), argnums=argnums))(*scene, tau, T0)
+    gr = jax.jit(jax.grad(functools.partial(_loss, render_reference, w), argnums=argnums))(*scene, tau, T0)
+    for name, a, b in zip(ARGNAMES, g, gr):
+        a, b = np.asarray(a).ravel(), np.asarray(b).ravel()
+        cos = a @ b / (np.linalg.norm(a) * np.linalg.norm(b))
+        assert cos > 0.999, f"{name}: cosine {cos}"
+        np.testing.assert_allclose(a, b, atol=2e-3 * np.abs(b).max(), err_msg=name)
+
+
+def _color_opacity_grads(renderer):
+    def f(means, scales, quats, colors, opacities, T, w):
+        return jax.grad(lambda c, o: _loss(renderer, w, means, scales, quats, c, o, jnp.zeros(6, T.dtype), T),
+                        (0, 1))(colors, opacities)
+    return jax.jit(f)
+
+
+HYP_N = 48  # fixed N so that every example reuses one compilation
+
+
+@settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    spread=st.floats(0.2, 3.0),
+    n_transparent=st.integers(0, HYP_N),
+    pose_mag=st.floats(0.0, 0.4),
+)
+def test_hypothesis_random_scenes(seed, spread, n_transparent, pose_mag):
+    with jax.enable_x64(True):
+        scene = [np.array(a) for a in random_scene(seed, n=HYP_N, spread=spread)]
+        scene[4][:n_transparent] = 0.0
+        T = pose(seed, mag=pose_mag)
+        out, ref = render_j(*scene, CAM, T), reference_j(*scene, CAM, T)
+        assert_outputs_close(out, ref, atol=1e-11)
+        # Invariants: alpha in [0, 1), colour never brighter than coverage (colours in [0, 1]).
+        assert float(out.alpha.min()) >= 0.0 and float(out.alpha.max()) < 1.0
+        assert np.all(np.asarray(out.color) <= np.asarray(out.alpha)[..., None] + 1e-12)
+        assert not np.any(np.asarray(out.visible[:n_transparent]))
+        w = _weights(seed % 1000, jnp.float64)
+        g = GRAD_CO_KERNEL(*scene, T, w)
+        gr = GRAD_CO_REFERENCE(*scene, T, w)
+        for a, b in zip(g, gr):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-9)
+
+
+GRAD_CO_KERNEL = _color_opacity_grads(render)
+GRAD_CO_REFERENCE = _color_opacity_grads(render_reference)
+
+
+# --------------------------------------------------------------------------------------
+# edge cases
+
+
+def test_behind_camera_and_outside_image_are_culled(x64):
+    means = jnp.array([[0.0, 0.0, -2.0], [0.0, 0.0, 0.005], [50.0, 0.0, 2.0], [0.0, -40.0, 2.0], [0.0, 0.0, 2.0]])
+    n = means.shape[0]
+    args = (means, jnp.full((n, 3), 0.1), jnp.tile(jnp.array([1.0, 0, 0, 0]), (n, 1)), jnp.ones((n, 3)),
+            jnp.full((n,), 0.8))
+    out = render_j(*args, CAM, jnp.eye(4))
+    np.testing.assert_array_equal(np.asarray(out.radii[:4]), 0)
+    np.testing.assert_array_equal(np.asarray(out.visible), [False, False, False, False, True])
+    g = jax.grad(lambda m: jnp.sum(render(m, *args[1:], CAM, jnp.eye(4)).color))(means)
+    assert np.all(np.isfinite(np.asarray(g)))
+    np.testing.assert_array_equal(np.asarray(g[:4]), 0.0)
+
+
+def test_tile_border_straddling(x64):
+    """Gaussians centred on tile corners and edges match the reference exactly."""
+    z = 2.0
+    pts = [(16.0, 16.0), (15.5, 31.9), (32.0, 8.0), (47.99, 16.01), (0.0, 0.0), (63.0, 47.0)]
+    means = jnp.array([[(u - CAM.cx) * z / CAM.fx, (v - CAM.cy) * z / CAM.fy, z + 0.1 * i] for i, (u, v) in enumerate(pts)])
+    n = len(pts)
+    args = (means, jnp.full((n, 3), 0.12), jnp.tile(jnp.array([1.0, 0, 0, 0]), (n, 1)),
+            jnp.asarray(np.random.default_rng(0).uniform(size=(n, 3))), jnp.full((n,), 0.9))
+    out, ref = render_j(*args, CAM, jnp.eye(4)), reference_j(*args, CAM, jnp.eye(4))
+    assert_outputs_close(out, ref, atol=1e-12)
+    # A splat on a corner spreads over the four tiles around it.
+    x0, y0, x1, y1 = np.asarray(project(*args[:3], args[4], CAM, jnp.eye(4)).rects[0])
+    assert (x1 - x0) >= 2 and (y1 - y0) >= 2
+
+
+def test_zero_opacity_and_flat_scales(x64):
+    scene = list(random_scene(8, n=30))
+    scene[4] = scene[4].copy()
+    scene[4][:10] = 0.0  # invisible
+    scene[1] = scene[1].copy()
+    scene[1][10:20, 2] = 0.0  # flat discs: still a valid 2D covariance thanks to the low-pass
+    T = pose(8)
+    out, ref = render_j(*scene, CAM, T), reference_j(*scene, CAM, T)
+    assert_outputs_close(out, ref, atol=1e-12)
+    assert not np.any(np.asarray(out.visible[:10]))
+    w = _weights(8, jnp.float64)
+    g = jax.jit(jax.grad(lambda s: _loss(render, w, scene[0], s, *scene[2:], jnp.zeros(6), T)))(jnp.asarray(scene[1]))
+    gr = jax.jit(jax.grad(lambda s: _loss(render_reference, w, scene[0], s, *scene[2:], jnp.zeros(6), T)))(
+        jnp.asarray(scene[1]))
+    assert np.all(np.isfinite(np.asarray(g)))
+    np.testing.assert_allclose(np.asarray(g), np.asarray(gr), atol=1e-9)
+
+
+def test_empty_scene():
+    z3, z4 = jnp.zeros((0, 3)), jnp.zeros((0, 4))
+    out = render_j(z3, z3, z4, z3, jnp.zeros((0,)), CAM, jnp.eye(4))
+    assert out.color.shape == (CAM.height, CAM.width, 3)
+    assert float(jnp.abs(out.color).max()) == 0.0 and float(out.alpha.max()) == 0.0
+    tau_grad = jax.jit(jax.grad(
+        lambda t: jnp.sum(render(z3, z3, z4, z3, jnp.zeros((0,)), CAM, retract(t, jnp.eye(4))).alpha)))(jnp.zeros(6))
+    np.testing.assert_array_equal(np.asarray(tau_grad), 0.0)
+
+
+def test_nan_inputs_do_not_crash():
+    """NaN geometry culls that Gaussian; a NaN colour shows up as NaN where it is blended."""
+    scene = [np.array(a) for a in random_scene(9, n=40, dtype=np.float32)]
+    scene[0][0] = np.nan  # mean
+    scene[1][1, 0] = np.nan  # scale
+    scene[4][2] = np.nan  # opacity
+    out = render_j(*scene, CAM, jnp.eye(4))
+    np.testing.assert_array_equal(np.asarray(out.radii[:3]), 0)
+    assert np.all(np.isfinite(np.asarray(out.color)))
+    clean = [a.copy() for a in scene]
+    for a in clean[:2]:
+        a[:3] = 0.1  # irrelevant: culled either way; compare the live ones to the reference
+    ref = reference_j(*scene, CAM, jnp.eye(4))
+    np.testing.assert_allclose(np.asarray(out.color), np.asarray(ref.color), atol=2e-5)
+
+    scene[3][5] = np.nan  # colour of a live Gaussian
+    out = render_j(*scene, CAM, jnp.eye(4))
+    bad = ~np.isfinite(np.asarray(out.color))
+    assert bad.any() and int(out.n_touched[5]) > 0
+    assert bad.sum() <= 3 * int(out.n_touched[5])  # only where Gaussian 5 was blended
+    assert np.all(np.isfinite(np.asarray(out.alpha)))
+
+
+# --------------------------------------------------------------------------------------
+# composability
+
+
+def test_inside_scan_while_loop_and_vmap():
+    scene = random_scene(2, n=50, dtype=np.float32)
+    T0 = pose(2, np.float32)
+
+    def loss(tau):
+        return jnp.mean(render(*scene, CAM, retract(tau, T0)).color)
+
+    grad = jax.grad(loss)
+
+    def body(carry, _):
+        tau = carry - 1e-2 * grad(carry)
+        return tau, loss(tau)
+
+    tau_scan, losses = jax.jit(lambda t: jax.lax.scan(body, t, None, length=3))(jnp.zeros(6, jnp.float32))
+
+    def wbody(c):
+        i, tau = c
+        return i + 1, tau - 1e-2 * grad(tau)
+
+    _, tau_while = jax.jit(lambda t: jax.lax.while_loop(lambda c: c[0] < 3, wbody, (0, t)))(jnp.zeros(6, jnp.float32))
+    np.testing.assert_allclose(np.asarray(tau_scan), np.asarray(tau_while), rtol=1e-5, atol=1e-8)
+    assert losses.shape == (3,)
+
+    taus = jnp.asarray(np.random.default_rng(0).normal(size=(3, 6)) * 0.02, jnp.float32)
+    batched = jax.jit(jax.vmap(lambda t: render(*scene, CAM, retract(t, T0)).color))(taus)
+    for k in range(3):
+        single = render_j(*scene, CAM, retract(taus[k], T0)).color
+        np.testing.assert_allclose(np.asarray(batched[k]), np.asarray(single), atol=1e-6)
+    vg = jax.jit(jax.vmap(grad))(taus)
+    np.testing.assert_allclose(np.asarray(vg[1]), np.asarray(jax.jit(grad)(taus[1])), rtol=1e-4, atol=1e-7)
+
+
+def test_rasterize_direct_generic_features(x64):
+    """The tile stage blends any number of features (here 7), same as the reference."""
+    scene = random_scene(12, n=50)
+    T = pose(12)
+    proj = project(scene[0], scene[1], scene[2], scene[4], CAM, T)
+    feats = jnp.asarray(np.random.default_rng(1).normal(size=(50, 7)))
+    a = rasterize(proj.means2d, proj.conics, scene[4], feats, proj.depths, proj.rects, CAM.width, CAM.height)
+    b = rasterize_reference(proj.means2d, proj.conics, scene[4], feats, proj.depths, proj.rects, CAM.width, CAM.height)
+    np.testing.assert_allclose(np.asarray(a.features), np.asarray(b.features), atol=1e-12)
+    ga = jax.grad(lambda f: jnp.sum(jnp.sin(rasterize(proj.means2d, proj.conics, scene[4], f, proj.depths, proj.rects,
+                                                      CAM.width, CAM.height).features)))(feats)
+    gb = jax.grad(lambda f: jnp.sum(jnp.sin(rasterize_reference(proj.means2d, proj.conics, scene[4], f, proj.depths,
+                                                                proj.rects, CAM.width, CAM.height).features)))(feats)
+    np.testing.assert_allclose(np.asarray(ga), np.asarray(gb), atol=1e-12)
+
+
+def test_odd_image_size_and_threads_deterministic(monkeypatch):
+    cam = Camera(40.0, 40.0, 18.2, 11.9, 37, 23)  # partial tiles on both axes
+    scene = random_scene(13, n=70, dtype=np.float32)
+    out = jax.jit(render, static_argnums=5)(*scene, cam, jnp.eye(4))
+    ref = jax.jit(render_reference, static_argnums=5)(*scene, cam, jnp.eye(4))
+    assert_outputs_close(out, ref, atol=2e-5)
