@@ -279,3 +279,9 @@ def test_trajectory_errors(tmp_path):
         read_tum_trajectory(p)
     with pytest.raises(ValueError, match="not found"):
         read_tum_trajectory(tmp_path / "missing.txt")
+
+
+def test_prefix_without_groundtruth_is_not_an_error(tum):
+    # fr3_teddy's first frames precede its ground truth; a short run there must still open
+    seq = TumSequence(tum / "rgbd_dataset_freiburg3_teddy", max_frames=3)
+    assert len(seq) == 3 and all(seq[i].pose_c2w is None for i in range(3))
