@@ -32,3 +32,47 @@ target_link_libraries(_rasterizer_cpu PRIVATE Threads::Threads)
 # Editable (in-place) installs load the module straight from the source tree.
 set_target_properties(_rasterizer_cpu PROPERTIES LIBRARY_OUTPUT_DIRECTORY "${CMAKE_CURRENT_SOURCE_DIR}/udgs_jax/splatting")
 install(TARGETS _rasterizer_cpu LIBRARY DESTINATION udgs_jax/splatting)
+
+# ---------------------------------------------------------------------------------------
+# CUDA rasterizer (ffi/rasterize_cuda.cu): built when nvcc is found, registered by
+# udgs_jax/splatting/rasterize.py for the "CUDA" platform under the same FFI target names.
+#   -Ccmake.define.UDGS_CUDA=OFF   never build it
+#   -Ccmake.define.UDGS_CUDA=ON    fail if nvcc is missing
+#   -Ccmake.define.CMAKE_CUDA_ARCHITECTURES=90   (or CUDAARCHS=90) other GPU architectures
+set(UDGS_CUDA AUTO CACHE STRING "Build the CUDA rasterizer: AUTO (if nvcc is found), ON or OFF")
+set_property(CACHE UDGS_CUDA PROPERTY STRINGS AUTO ON OFF)
+if(UDGS_CUDA)  # AUTO and ON are true, OFF is false
+  include(CheckLanguage)
+  check_language(CUDA)
+  if(CMAKE_CUDA_COMPILER)
+    # Ampere (A100) and Hopper (H100/H200; "90" also embeds PTX for newer GPUs).
+    if(NOT DEFINED CMAKE_CUDA_ARCHITECTURES AND NOT DEFINED ENV{CUDAARCHS})
+      set(CMAKE_CUDA_ARCHITECTURES "80-real;90")
+    endif()
+    enable_language(CUDA)
+    set(CMAKE_CUDA_STANDARD 17)
+    set(CMAKE_CUDA_STANDARD_REQUIRED ON)
+    find_package(CUDAToolkit REQUIRED)
+    message(STATUS "CUDA rasterizer: nvcc ${CMAKE_CUDA_COMPILER_VERSION}, architectures ${CMAKE_CUDA_ARCHITECTURES}")
+    python_add_library(_rasterizer_cuda MODULE WITH_SOABI ffi/module_cuda.cc ffi/rasterize_cuda.cu)
+    # -isystem: the FFI headers trip nvcc front-end warnings that are not ours.
+    target_include_directories(_rasterizer_cuda SYSTEM PRIVATE "${XLA_FFI_INCLUDE_DIR}")
+    # No --use_fast_math: the blending thresholds must fall where the CPU kernel puts them.
+    target_compile_options(_rasterizer_cuda PRIVATE $<$<COMPILE_LANGUAGE:CUDA>:-O3> $<$<COMPILE_LANGUAGE:CXX>:-O2 -Wall>)
+    # jaxlib's CUDA plugin ships its own runtime; a static cudart keeps this module
+    # independent of which libcudart (if any) is on the loader path.
+    set_target_properties(_rasterizer_cuda PROPERTIES
+      CUDA_RUNTIME_LIBRARY Static
+      CUDA_SEPARABLE_COMPILATION OFF
+      LIBRARY_OUTPUT_DIRECTORY "${CMAKE_CURRENT_SOURCE_DIR}/udgs_jax/splatting")
+    target_link_libraries(_rasterizer_cuda PRIVATE CUDA::cudart_static)
+    install(TARGETS _rasterizer_cuda LIBRARY DESTINATION udgs_jax/splatting)
+  elseif(UDGS_CUDA STREQUAL "ON")
+    message(FATAL_ERROR "UDGS_CUDA=ON but no CUDA compiler (nvcc) was found: put nvcc on PATH or set CUDACXX.")
+  else()
+    message(STATUS "nvcc not found: the CUDA rasterizer is not built (udgs_jax.render then runs on the CPU only; "
+                   "install the CUDA toolkit and reinstall with `pip install -e .` to get it)")
+  endif()
+else()
+  message(STATUS "UDGS_CUDA=OFF: the CUDA rasterizer is not built")
+endif()
