@@ -236,6 +236,32 @@ inline Splat<T> LoadSplat(const T* means2d, const T* conics, const T* opac, int3
   return s;
 }
 
+// exp for x <= 0. float: 2^n * p(f) with n = round(x log2 e), |f| <= 1/2 and a degree-6
+// Taylor polynomial of 2^f (relative error ~1.2e-7, float epsilon), branch-free so that the
+// per-row loops below vectorise; libm's expf does not. double keeps std::exp, which the
+// float64 gradient checks hold to 1e-12.
+template <typename T>
+inline T ExpNonPositive(T x) {
+  return std::exp(x);
+}
+
+template <>
+inline float ExpNonPositive<float>(float x) {
+  x = std::max(x, -87.0f);
+  const float y = x * 1.44269504088896341f;
+  const float r = (y + 12582912.0f) - 12582912.0f;  // round to nearest (|y| < 2^22)
+  const float f = (y - r) * 0.693147180559945309f;  // e^f = 2^(y - r), |f| <= ln2 / 2
+  float p = 1.0f / 720.0f;
+  p = p * f + 1.0f / 120.0f;
+  p = p * f + 1.0f / 24.0f;
+  p = p * f + 1.0f / 6.0f;
+  p = p * f + 0.5f;
+  p = p * f + 1.0f;
+  p = p * f + 1.0f;
+  const int32_t bits = (static_cast<int32_t>(r) + 127) << 23;
+  return p * __builtin_bit_cast(float, bits);
+}
+
 constexpr double kMinAlpha = 1.0 / 255.0;
 constexpr double kMaxAlpha = 0.99;
 constexpr double kMinTransmittance = 1e-4;
@@ -283,16 +309,23 @@ void Forward(int64_t n, int64_t F, int W, int H, const T* means2d, const T* coni
       if (!s.live) continue;
       const T* f = feats + g * F;
       int32_t hits = 0;
+      const int len = s.px1 - s.px0 + 1;
       for (int py = s.py0; py <= s.py1; ++py) {
         const T dy = T(py) - s.my;
-        for (int px = s.px0; px <= s.px1; ++px) {
-          const int p = (py - y0) * kTile + (px - x0);
-          if (done[p]) continue;
-          const T dx = T(px) - s.mx;
+        // Vectorised: the Gaussian's alpha over this row of its box.
+        T row_alpha[kTile];
+        for (int i = 0; i < len; ++i) {
+          const T dx = T(s.px0 + i) - s.mx;
           const T power = T(-0.5) * (s.a * dx * dx + s.c * dy * dy) - s.b * dx * dy;
-          if (power > T(0)) continue;
-          const T alpha = std::min(T(kMaxAlpha), s.o * std::exp(power));
-          if (alpha < T(kMinAlpha)) continue;
+          const T alpha = std::min(T(kMaxAlpha), s.o * ExpNonPositive(std::min(power, T(0))));
+          row_alpha[i] = power > T(0) ? T(0) : alpha;  // power > 0 is skipped like a faint splat
+        }
+        // Sequential: front-to-back compositing of the pixels that are still open.
+        const int row = (py - y0) * kTile + (s.px0 - x0);
+        for (int i = 0; i < len; ++i) {
+          const int p = row + i;
+          const T alpha = row_alpha[i];
+          if (done[p] || alpha < T(kMinAlpha)) continue;
           const T test_t = trans[p] * (T(1) - alpha);
           if (test_t < T(kMinTransmittance)) {
             done[p] = true;
@@ -371,18 +404,26 @@ void Backward(int64_t n, int64_t F, int W, int H, const T* means2d, const T* con
       T gmx = 0, gmy = 0, gca = 0, gcb = 0, gcc = 0, gop = 0;
       std::fill(gf.begin(), gf.end(), T(0));
       bool any = false;
+      const int len = s.px1 - s.px0 + 1;
       for (int py = s.py0; py <= s.py1; ++py) {
         const T dy = T(py) - s.my;
-        for (int px = s.px0; px <= s.px1; ++px) {
-          const int p = (py - y0) * kTile + (px - x0);
-          if (kk >= last_k[p]) continue;
-          const T dx = T(px) - s.mx;
+        T row_gauss[kTile], row_dx[kTile];
+        for (int i = 0; i < len; ++i) {
+          const T dx = T(s.px0 + i) - s.mx;
           const T power = T(-0.5) * (s.a * dx * dx + s.c * dy * dy) - s.b * dx * dy;
-          if (power > T(0)) continue;
-          const T gauss = std::exp(power);
+          const T gauss = ExpNonPositive(std::min(power, T(0)));
+          row_gauss[i] = power > T(0) ? T(0) : gauss;
+          row_dx[i] = dx;
+        }
+        const int row = (py - y0) * kTile + (s.px0 - x0);
+        for (int i = 0; i < len; ++i) {
+          const int p = row + i;
+          if (kk >= last_k[p]) continue;
+          const T gauss = row_gauss[i];
           const T raw = s.o * gauss;
           const T alpha = std::min(T(kMaxAlpha), raw);
           if (alpha < T(kMinAlpha)) continue;
+          const T dx = row_dx[i];
           any = true;
           const T one_minus = T(1) - alpha;
           const T t_before = trans[p] / one_minus;

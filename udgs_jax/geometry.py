@@ -63,13 +63,13 @@ class Camera:
     def scaled(self, factor: float) -> "Camera":
         """Intrinsics of the image resized by ``factor`` (e.g. 0.5 for 640x480 -> 320x240).
 
-        Pixel ``(i, j)`` sits at point ``(i, j)``, so a point ``u`` maps to ``u * s`` with
-        ``s = new_size / old_size`` per axis (corner-aligned resize).
+        Matches ``cv2.resize``, which aligns pixel *centres*: with pixel ``i`` at point
+        ``i``, a point ``u`` maps to ``(u + 0.5) s - 0.5`` with ``s = new / old`` per axis.
         """
         w = int(round(self.width * factor))
         h = int(round(self.height * factor))
         sx, sy = w / self.width, h / self.height
-        return Camera(self.fx * sx, self.fy * sy, self.cx * sx, self.cy * sy, w, h)
+        return Camera(self.fx * sx, self.fy * sy, (self.cx + 0.5) * sx - 0.5, (self.cy + 0.5) * sy - 0.5, w, h)
 
     @property
     def tan_half_fov(self) -> tuple[float, float]:
