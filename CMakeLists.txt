@@ -58,12 +58,15 @@ if(UDGS_CUDA)  # AUTO and ON are true, OFF is false
     # -isystem: the FFI headers trip nvcc front-end warnings that are not ours.
     target_include_directories(_rasterizer_cuda SYSTEM PRIVATE "${XLA_FFI_INCLUDE_DIR}")
     # No --use_fast_math: the blending thresholds must fall where the CPU kernel puts them.
-    target_compile_options(_rasterizer_cuda PRIVATE $<$<COMPILE_LANGUAGE:CUDA>:-O3> $<$<COMPILE_LANGUAGE:CXX>:-O2 -Wall>)
+    target_compile_options(_rasterizer_cuda PRIVATE "$<$<COMPILE_LANGUAGE:CUDA>:-O3>" "$<$<COMPILE_LANGUAGE:CXX>:-O2;-Wall>")
     # jaxlib's CUDA plugin ships its own runtime; a static cudart keeps this module
     # independent of which libcudart (if any) is on the loader path.
     set_target_properties(_rasterizer_cuda PROPERTIES
       CUDA_RUNTIME_LIBRARY Static
       CUDA_SEPARABLE_COMPILATION OFF
+      CXX_VISIBILITY_PRESET hidden
+      CUDA_VISIBILITY_PRESET hidden
+      VISIBILITY_INLINES_HIDDEN ON
       LIBRARY_OUTPUT_DIRECTORY "${CMAKE_CURRENT_SOURCE_DIR}/udgs_jax/splatting")
     target_link_libraries(_rasterizer_cuda PRIVATE CUDA::cudart_static)
     install(TARGETS _rasterizer_cuda LIBRARY DESTINATION udgs_jax/splatting)

@@ -486,8 +486,8 @@ ffi::Error BuildTileLists(cudaStream_t stream, Scratch& scratch, int64_t n, cons
   UDGS_CUDA_CHECK(cudaGetLastError());
   size_t temp_bytes = 0;
   UDGS_CUDA_CHECK(cub::DeviceScan::InclusiveSum(nullptr, temp_bytes, counts, incl, static_cast<int>(n), stream));
-  void* temp;
-  UDGS_RETURN_IF_ERROR(scratch.Get(temp_bytes, reinterpret_cast<char**>(&temp)));
+  char* temp;
+  UDGS_RETURN_IF_ERROR(scratch.Get(temp_bytes, &temp));
   UDGS_CUDA_CHECK(cub::DeviceScan::InclusiveSum(temp, temp_bytes, counts, incl, static_cast<int>(n), stream));
 
   // The one host round trip: the number of (tile, Gaussian) pairs sizes the sort buffers.
@@ -514,7 +514,7 @@ ffi::Error BuildTileLists(cudaStream_t stream, Scratch& scratch, int64_t n, cons
   temp_bytes = 0;
   UDGS_CUDA_CHECK(cub::DeviceRadixSort::SortPairs(nullptr, temp_bytes, keys_in, keys_out, vals_in, vals_out, items,
                                                   0, end_bit, stream));
-  UDGS_RETURN_IF_ERROR(scratch.Get(temp_bytes, reinterpret_cast<char**>(&temp)));
+  UDGS_RETURN_IF_ERROR(scratch.Get(temp_bytes, &temp));
   UDGS_CUDA_CHECK(cub::DeviceRadixSort::SortPairs(temp, temp_bytes, keys_in, keys_out, vals_in, vals_out, items, 0,
                                                   end_bit, stream));
   RangesKernel<<<Blocks(total), 256, 0, stream>>>(total, keys_out, lists->ranges);
