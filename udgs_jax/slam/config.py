@@ -61,8 +61,9 @@ DOCS: dict[str, str] = {
     "lr_kf_pose_mult": "Window keyframe poses are refined at this times the tracking rates (MonoGS 0.5).",
     "optimize_kf_poses": "Refine the window keyframes' poses in mapping (the oldest stays fixed).",
     "isotropy_weight": "Weight of the isotropy regulariser mean|s - mean(s)|.",
-    "map_alpha_depth": "Mapping depth term uses pixels with valid depth (raw rendered depth, which "
-    "also pulls opacity up); set > 0 to further restrict to rendered opacity above this.",
+    "map_alpha_depth": "Mapping depth term |D_hat - alpha D| uses every pixel with valid depth; "
+    "set > 0 to further restrict it to rendered opacity above this.",
+    "map_coverage_weight": "Weight (metres per unit) of the coverage term mean(1 - alpha) on valid-depth pixels in mapping.",
     # -- Gaussians ----------------------------------------------------------------------
     "capacity": "Initial Gaussian capacity (static shapes); doubled (with one re-jit) when full.",
     "kf_capacity": "Initial keyframe-buffer capacity; doubled when full.",
@@ -129,6 +130,7 @@ class SlamConfig:
     optimize_kf_poses: bool = True
     isotropy_weight: float = 10.0
     map_alpha_depth: float = 0.0
+    map_coverage_weight: float = 0.5
 
     capacity: int = 16384
     kf_capacity: int = 32

@@ -227,8 +227,9 @@ def run(
             T0 = np.eye(4)
             if cfg.init_pose == "gt":
                 if frame.pose_c2w is None:
-                    raise SlamError(f"{_frame_name(frame)}: init_pose 'gt' but the first frame has no ground truth")
-                T0 = np.linalg.inv(frame.pose_c2w)
+                    log.warning("%s: init_pose 'gt' but the first frame has no ground truth; using identity", _frame_name(frame))
+                else:
+                    T0 = np.linalg.inv(frame.pose_c2w)
             state = init_state(cam, cfg, T0)
             mapper = _Mapper(cam, cfg)
             state, n_new = mapper.add_keyframe(state, fd, fd.depth, 0, T0, None, None)

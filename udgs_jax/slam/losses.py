@@ -5,8 +5,13 @@ the accumulated opacity). Tracking compares the *expected* depth ``D_hat / alpha
 target on pixels where ``alpha`` exceeds ``track_alpha_depth`` (0.95, as MonoGS): there the
 division removes the up-to-5 % bias toward zero of ``D_hat`` while the threshold keeps
 half-covered pixels (whose expected depth is ill-defined) out of the pose gradient.
-Mapping compares the raw ``D_hat`` with the target on every valid-depth pixel, so that the
-depth term also pulls opacity up where the surface is not yet covered (MonoGS does the same).
+Mapping compares ``D_hat`` with ``alpha * D`` on every valid-depth pixel:
+``D_hat - alpha D = sum_i w_i (z_i - D)`` pulls each Gaussian toward the target depth in
+proportion to its blending weight and is zero at the right geometry whatever the opacity.
+(The raw ``|D_hat - D|`` of MonoGS is biased: where ``alpha < 1`` it pushes the Gaussians
+behind the surface; measured here as a 2-4 cm depth bias that tracking then inherits.)
+A separate coverage term ``coverage * mean(1 - alpha)`` on valid-depth pixels then asks
+for opacity where the depth says there is a surface (what the raw loss did implicitly).
 """
 from __future__ import annotations
 
@@ -57,14 +62,17 @@ def tracking_loss(out, rgb, depth, depth_valid, rgb_mask, exposure, lam: float, 
     return lam * e_pho + (1.0 - lam) * e_geo
 
 
-def mapping_loss(out, rgb, depth, depth_valid, rgb_valid, exposure, lam: float, alpha_depth: float = 0.0):
-    """Eq. 10 for mapping: colour L1 on valid pixels, raw depth L1 on valid depth."""
+def mapping_loss(out, rgb, depth, depth_valid, rgb_valid, exposure, lam: float, alpha_depth: float = 0.0,
+                 coverage: float = 0.0):
+    """Eq. 10 for mapping: colour L1 on valid pixels, ``|D_hat - alpha D|`` on valid depth."""
     img = apply_exposure(out.color, exposure)
     e_pho = _masked_mean(jnp.abs(img - rgb).sum(-1), rgb_valid) / 3.0
     dmask = depth_valid
     if alpha_depth > 0:
         dmask = dmask & (out.alpha > alpha_depth)
-    e_geo = _masked_mean(jnp.abs(out.depth - depth), dmask)
+    e_geo = _masked_mean(jnp.abs(out.depth - out.alpha * depth), dmask)
+    if coverage > 0:  # valid depth = an opaque surface: pull alpha toward 1 there
+        e_geo = e_geo + coverage * _masked_mean(1.0 - out.alpha, depth_valid)
     return lam * e_pho + (1.0 - lam) * e_geo
 
 

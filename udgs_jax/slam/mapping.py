@@ -70,7 +70,8 @@ def map_step(state: SlamState, n_iters, cam: Camera, cfg: SlamConfig) -> tuple[S
             out = render(*gm, cam, T)
             rgb = kfs.rgb[k].astype(jnp.float32) / 255.0
             total = total + mapping_loss(out, rgb, kfs.depth[k], kfs.depth_valid[k], kfs.rgb_valid[k],
-                                         kp["exposure"][k], cfg.lambda_color, cfg.map_alpha_depth)
+                                         kp["exposure"][k], cfg.lambda_color, cfg.map_alpha_depth,
+                                         cfg.map_coverage_weight)
         iso = isotropy_loss(gp["log_scales"], active)
         return total / V + cfg.isotropy_weight * iso
 
@@ -79,7 +80,7 @@ def map_step(state: SlamState, n_iters, cam: Camera, cfg: SlamConfig) -> tuple[S
     latest = jnp.where(state.latest_kf >= 0, state.latest_kf, 0)
     m_act = active.astype(jnp.float32)
     m_pose = pose_mask.astype(jnp.float32)[:, None]
-    m_exp = in_win.astype(jnp.float32)[:, None]
+    m_exp = (in_win & (jnp.arange(in_win.shape[0]) != jnp.argmin(jnp.where(in_win, kfs.frame_index, jnp.iinfo(jnp.int32).max)))).astype(jnp.float32)[:, None]
 
     def body(i, c):
         gp, kp, go, ko, _ = c

@@ -1,0 +1,117 @@
+# UDGS-SLAM default configuration (paper Sec. 4 + MonoGS defaults, see ../shared/design/REFERENCE.md).
+# Every key of udgs_jax.slam.config.SlamConfig; `python -m experiments.tum --help-config` documents each.
+
+# Apply the IQR outlier filter (paper Sec. 4.1) to each depth image before use.
+depth_filter: true
+# IQR fence multiplier k: keep depth within [Q1 - k IQR, Q3 + k IQR].
+iqr_k: 1.5
+# 'local' (per-patch quartiles) or 'global' (whole image) IQR statistics.
+iqr_mode: 'local'
+# Patch size in pixels for the local IQR filter.
+iqr_patch: 32
+# Depth values below this (metres) are invalid.
+min_depth: 0.1
+# Depth values above this (metres) are invalid.
+max_depth: 10.0
+# Align each depth prediction to the map before use (beyond the paper): 'none', 'scale' (robust median ratio) or 'scale_shift' (scale, then least-squares shift on inliers).
+align_depth: 'none'
+# Maximum Adam iterations per frame in tracking (0 disables tracking: constant velocity only).
+track_iters: 40
+# Minimum tracking iterations before the early stop may trigger.
+track_min_iters: 5
+# Early stop when the norm of the pose-tangent update falls below this.
+track_stop_eps: 0.0001
+# Adam learning rate of the translation part rho of the pose tangent.
+track_lr_trans: 0.002
+# Adam learning rate of the rotation part theta of the pose tangent.
+track_lr_rot: 0.003
+# Adam learning rate of the per-frame affine exposure (a, b): I' = exp(a) I + b.
+track_lr_exposure: 0.01
+# Resolution factor of the tracking renders (1 = full; 0.5 = half width and height; coarse tracking is much cheaper on the CPU).
+track_scale: 1.0
+# Tracking uses the depth term only where rendered opacity exceeds this (MonoGS 0.95).
+track_alpha_depth: 0.95
+# Tracking photometric mask: image gradient above this times its median (MonoGS 1.1).
+rgb_grad_mult: 1.1
+# Start tracking from the constant-velocity prediction (else from the previous pose).
+const_velocity: true
+# A frame whose final tracking loss exceeds this (or is not finite) is flagged as diverged.
+max_track_loss: 1.0
+# Weight lambda of the photometric term in Eq. 10 (1 - lambda on depth).
+lambda_color: 0.9
+# New keyframe when covisibility IoU with the last keyframe is below this (and kf_min_dist holds).
+kf_iou: 0.9
+# ... and translation since the last keyframe exceeds this fraction of its median depth.
+kf_min_dist: 0.05
+# New keyframe whenever translation exceeds this fraction of the median depth.
+kf_max_dist: 0.08
+# New keyframe at the latest after this many frames (0 = no limit).
+kf_max_interval: 10
+# Keyframes in the local mapping window W_k.
+window_size: 8
+# A window keyframe whose overlap coefficient with the new one is <= this is dropped.
+window_overlap_drop: 0.3
+# Random past keyframes (outside the window) added to each mapping step, W_r (Eq. 11).
+n_random_past: 2
+# Map-only iterations on the first frame (paper Sec. 4.4).
+init_iters: 100
+# Mapping iterations after each new keyframe.
+map_iters_kf: 30
+# Mapping iterations after each non-keyframe.
+map_iters_frame: 2
+# Keyframes rendered per mapping iteration, sampled from W = W_k u W_r (a stochastic estimate of the sum in Eq. 11).
+map_views_per_iter: 2
+# Always include the newest keyframe in each mapping iteration.
+map_latest_view: true
+# Adam learning rate of the Gaussian means (metres).
+lr_means: 0.0005
+# Adam learning rate of the log scales.
+lr_scales: 0.005
+# Adam learning rate of the rotation quaternions.
+lr_quats: 0.001
+# Adam learning rate of the colours.
+lr_colors: 0.01
+# Adam learning rate of the opacity logits.
+lr_opacity: 0.05
+# Window keyframe poses are refined at this times the tracking rates (MonoGS 0.5).
+lr_kf_pose_mult: 0.5
+# Refine the window keyframes' poses in mapping (the oldest stays fixed).
+optimize_kf_poses: true
+# Weight of the isotropy regulariser mean|s - mean(s)|.
+isotropy_weight: 10.0
+# Mapping depth term |D_hat - alpha D| uses every pixel with valid depth; set > 0 to further restrict it to rendered opacity above this.
+map_alpha_depth: 0.0
+# Weight (metres per unit) of the coverage term mean(1 - alpha) on valid-depth pixels in mapping.
+map_coverage_weight: 0.5
+# Initial Gaussian capacity (static shapes); doubled (with one re-jit) when full.
+capacity: 16384
+# Initial keyframe-buffer capacity; doubled when full.
+kf_capacity: 32
+# Grid spacing in pixels of new Gaussians in low-gradient regions.
+insert_stride: 4
+# Grid spacing in pixels where the image gradient is high (adaptive density).
+insert_dense_stride: 2
+# Pixels above this quantile of the gradient magnitude count as high-gradient.
+insert_grad_quantile: 0.9
+# Insert where rendered opacity is below this ...
+insert_alpha: 0.5
+# ... or where |D/alpha - D_obs| exceeds this fraction of D_obs.
+insert_depth_err: 0.1
+# Opacity of new Gaussians (paper: 0.5).
+init_opacity: 0.5
+# Initial isotropic scale = this * grid spacing * depth / focal.
+init_scale_mult: 0.5
+# Gaussians observed in fewer than this many later frames are pruned (paper: 3) ...
+prune_min_obs: 3
+# ... once this many frames have passed since they were created.
+prune_age: 6
+# Prune Gaussians whose opacity falls below this (transparent).
+prune_opacity: 0.05
+# Prune Gaussians whose largest scale exceeds this fraction of the median depth (huge).
+prune_max_scale: 0.1
+# 'identity' or 'gt': the first pose (paper Sec. 4.4).
+init_pose: 'identity'
+# PRNG seed (mapping view sampling).
+seed: 0
+# Show a progress bar.
+progress: true
