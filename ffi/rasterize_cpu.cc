@@ -18,10 +18,10 @@
 // F = 4, so that depth is the paper's Eq. 5 and colour its Eq. 3 in one pass.
 //
 // Exact culling inside a tile: a pixel can only reach alpha >= 1/255 inside the ellipse
-// d^T conic d <= 2 log(255 o), whose half extents are sqrt(2 log(255 o) Sigma_xx) and
-// sqrt(2 log(255 o) Sigma_yy). Each Gaussian is therefore evaluated on that box (plus
-// one pixel of slack for rounding) intersected with the tile, which gives the same image
-// as evaluating all 256 pixels, several times faster for small splats.
+// d^T conic d <= 2 log(255 o) (alpha = o exp(-d^T conic d / 2)). Each Gaussian is
+// evaluated only on the pixels of that ellipse (row by row, with 0.01 px of slack for
+// rounding) that lie in the tile, which gives the same image as evaluating all 256
+// pixels, several times faster for small splats.
 //
 // The number of tile intersections is data dependent; the CPU allocates it freely inside
 // the handler. The forward pass returns the depth order of the Gaussians as a residual so
@@ -198,13 +198,30 @@ TileLists BuildTileLists(const int32_t* order, int64_t n, const int32_t* rects, 
 template <typename T>
 struct Splat {
   T mx, my, a, b, c, o;
+  T inv_a;
+  T k2;                    // alpha >= 1/255 needs d^T conic d <= k2 = 2 log(255 o)
   int px0, py0, px1, py1;  // inclusive pixel box where alpha >= 1/255 is possible
   bool live;
+
+  // Inclusive pixel span of row py inside the ellipse d^T conic d <= k2 (clipped to the
+  // box); false if the row misses it. Solves a dx^2 + 2 b dy dx + c dy^2 - k2 <= 0.
+  bool RowSpan(int py, int* lo, int* hi) const {
+    const T dy = T(py) - my;
+    const T disc = b * b * dy * dy - a * (c * dy * dy - k2);
+    if (!(disc >= T(0))) return false;
+    const T root = std::sqrt(disc), centre = -b * dy;
+    // 0.01 px of slack covers rounding in the blending loop's own evaluation of power.
+    const T xl = mx + (centre - root) * inv_a - T(0.01), xh = mx + (centre + root) * inv_a + T(0.01);
+    *lo = std::max(px0, static_cast<int>(std::max<T>(std::ceil(xl), T(px0) - 1)));
+    *hi = std::min(px1, static_cast<int>(std::min<T>(std::floor(xh), T(px1) + 1)));
+    return *lo <= *hi;
+  }
 };
 
+// Per-Gaussian blending constants and the pixel box of its ellipse, in image coordinates
+// (clipped to each tile where it is used).
 template <typename T>
-inline Splat<T> LoadSplat(const T* means2d, const T* conics, const T* opac, int32_t g, int x0, int y0,
-                          int x1, int y1) {
+inline Splat<T> PrepareSplat(const T* means2d, const T* conics, const T* opac, int64_t g, int W, int H) {
   Splat<T> s;
   s.mx = means2d[2 * g];
   s.my = means2d[2 * g + 1];
@@ -212,21 +229,20 @@ inline Splat<T> LoadSplat(const T* means2d, const T* conics, const T* opac, int3
   s.b = conics[3 * g + 1];
   s.c = conics[3 * g + 2];
   s.o = opac[g];
+  s.inv_a = T(1) / s.a;
   s.live = false;
   const T det = s.a * s.c - s.b * s.b;
   const T k2 = T(2) * std::log(T(255) * s.o);  // NaN or <= 0 when o is too small
+  s.k2 = k2;
   if (!(k2 > T(0)) || !std::isfinite(s.mx) || !std::isfinite(s.my)) return s;
-  T ex, ey;
-  if (det > T(0) && s.a > T(0) && s.c > T(0)) {
-    ex = std::sqrt(k2 * s.c / det) + T(1);
-    ey = std::sqrt(k2 * s.a / det) + T(1);
-  } else {  // Not positive definite (never from our projection): evaluate the whole tile.
-    ex = ey = std::numeric_limits<T>::infinity();
-  }
-  const T fx0 = std::max<T>(T(x0), std::floor(s.mx - ex));
-  const T fx1 = std::min<T>(T(x1), std::ceil(s.mx + ex));
-  const T fy0 = std::max<T>(T(y0), std::floor(s.my - ey));
-  const T fy1 = std::min<T>(T(y1), std::ceil(s.my + ey));
+  // Not positive definite never comes from our projection; such a splat is skipped.
+  if (!(det > T(0) && s.a > T(0) && s.c > T(0))) return s;
+  const T ex = std::sqrt(k2 * s.c / det) + T(0.01);
+  const T ey = std::sqrt(k2 * s.a / det) + T(0.01);
+  const T fx0 = std::max<T>(T(0), std::floor(s.mx - ex));
+  const T fx1 = std::min<T>(T(W - 1), std::ceil(s.mx + ex));
+  const T fy0 = std::max<T>(T(0), std::floor(s.my - ey));
+  const T fy1 = std::min<T>(T(H - 1), std::ceil(s.my + ey));
   if (!(fx0 <= fx1) || !(fy0 <= fy1)) return s;
   s.px0 = static_cast<int>(fx0);
   s.px1 = static_cast<int>(fx1);
@@ -234,6 +250,32 @@ inline Splat<T> LoadSplat(const T* means2d, const T* conics, const T* opac, int3
   s.py1 = static_cast<int>(fy1);
   s.live = true;
   return s;
+}
+
+// The splat restricted to the tile [x0, x1] x [y0, y1]; .live is false if they miss.
+template <typename T>
+inline Splat<T> ClipToTile(Splat<T> s, int x0, int y0, int x1, int y1) {
+  s.px0 = std::max(s.px0, x0);
+  s.px1 = std::min(s.px1, x1);
+  s.py0 = std::max(s.py0, y0);
+  s.py1 = std::min(s.py1, y1);
+  s.live = s.live && s.px0 <= s.px1 && s.py0 <= s.py1;
+  return s;
+}
+
+template <typename T>
+std::vector<Splat<T>> PrepareSplats(int64_t n, const T* means2d, const T* conics, const T* opac,
+                                    const int32_t* order, int W, int H) {
+  std::vector<Splat<T>> splats(n);
+  const int64_t chunk = 8192;
+  ParallelFor((n + chunk - 1) / chunk, NumThreads(), [&](int, int64_t c) {
+    for (int64_t k = c * chunk; k < std::min(n, (c + 1) * chunk); ++k) {
+      const int32_t g = order[k];
+      if (g < 0) continue;
+      splats[g] = PrepareSplat(means2d, conics, opac, g, W, H);
+    }
+  });
+  return splats;
 }
 
 // exp for x <= 0. float: 2^n * p(f) with n = round(x log2 e), |f| <= 1/2 and a degree-6
@@ -269,13 +311,15 @@ constexpr double kMinTransmittance = 1e-4;
 // ---------------------------------------------------------------------------------------
 // Forward
 
-template <typename T>
-void Forward(int64_t n, int64_t F, int W, int H, const T* means2d, const T* conics, const T* opac,
+template <typename T, int kF>
+void Forward(int64_t n, int64_t F_, int W, int H, const T* means2d, const T* conics, const T* opac,
              const T* feats, const T* depths, const int32_t* rects, T* out, T* final_t, int32_t* last,
              int32_t* n_touched, int32_t* order) {
+  const int64_t F = kF > 0 ? kF : F_;  // compile-time for the common F = 4 (colour + depth)
   const int tiles_x = (W + kTile - 1) / kTile, tiles_y = (H + kTile - 1) / kTile;
   DepthOrder<T>(n, depths, rects, tiles_x, tiles_y, order);
   TileLists lists = BuildTileLists(order, n, rects, tiles_x, tiles_y);
+  const std::vector<Splat<T>> splats = PrepareSplats(n, means2d, conics, opac, order, W, H);
   std::fill(n_touched, n_touched + n, 0);
 
   const int64_t tiles = static_cast<int64_t>(tiles_x) * tiles_y;
@@ -305,23 +349,26 @@ void Forward(int64_t n, int64_t F, int W, int H, const T* means2d, const T* coni
     std::vector<int32_t> touched(end - begin, 0);
     for (int64_t k = begin; k < end && ndone < npix; ++k) {
       const int32_t g = lists.ids[k];
-      const Splat<T> s = LoadSplat(means2d, conics, opac, g, x0, y0, x1, y1);
+      const Splat<T> s = ClipToTile(splats[g], x0, y0, x1, y1);
       if (!s.live) continue;
       const T* f = feats + g * F;
+      const T f0 = f[0], f1 = F > 1 ? f[1] : T(0), f2 = F > 2 ? f[2] : T(0), f3 = F > 3 ? f[3] : T(0);
       int32_t hits = 0;
-      const int len = s.px1 - s.px0 + 1;
       for (int py = s.py0; py <= s.py1; ++py) {
+        int lo, hi;
+        if (!s.RowSpan(py, &lo, &hi)) continue;
+        const int len = hi - lo + 1;
         const T dy = T(py) - s.my;
-        // Vectorised: the Gaussian's alpha over this row of its box.
+        // Vectorised: the Gaussian's alpha over this row of its ellipse.
         T row_alpha[kTile];
         for (int i = 0; i < len; ++i) {
-          const T dx = T(s.px0 + i) - s.mx;
+          const T dx = T(lo + i) - s.mx;
           const T power = T(-0.5) * (s.a * dx * dx + s.c * dy * dy) - s.b * dx * dy;
           const T alpha = std::min(T(kMaxAlpha), s.o * ExpNonPositive(std::min(power, T(0))));
           row_alpha[i] = power > T(0) ? T(0) : alpha;  // power > 0 is skipped like a faint splat
         }
         // Sequential: front-to-back compositing of the pixels that are still open.
-        const int row = (py - y0) * kTile + (s.px0 - x0);
+        const int row = (py - y0) * kTile + (lo - x0);
         for (int i = 0; i < len; ++i) {
           const int p = row + i;
           const T alpha = row_alpha[i];
@@ -334,7 +381,14 @@ void Forward(int64_t n, int64_t F, int W, int H, const T* means2d, const T* coni
           }
           const T w = alpha * trans[p];
           T* ap = accp + p * F;
-          for (int64_t j = 0; j < F; ++j) ap[j] += f[j] * w;
+          if constexpr (kF == 4) {
+            ap[0] += f0 * w;
+            ap[1] += f1 * w;
+            ap[2] += f2 * w;
+            ap[3] += f3 * w;
+          } else {
+            for (int64_t j = 0; j < F; ++j) ap[j] += f[j] * w;
+          }
           trans[p] = test_t;
           last_k[p] = static_cast<int32_t>(k - begin + 1);
           ++hits;
@@ -359,13 +413,15 @@ void Forward(int64_t n, int64_t F, int W, int H, const T* means2d, const T* coni
 // ---------------------------------------------------------------------------------------
 // Backward
 
-template <typename T>
-void Backward(int64_t n, int64_t F, int W, int H, const T* means2d, const T* conics, const T* opac,
+template <typename T, int kF>
+void Backward(int64_t n, int64_t F_, int W, int H, const T* means2d, const T* conics, const T* opac,
               const T* feats, const int32_t* rects, const int32_t* order, const T* final_t,
               const int32_t* last, const T* g_out, const T* g_alpha, T* g_means2d, T* g_conics,
               T* g_opac, T* g_feats) {
+  const int64_t F = kF > 0 ? kF : F_;
   const int tiles_x = (W + kTile - 1) / kTile, tiles_y = (H + kTile - 1) / kTile;
   TileLists lists = BuildTileLists(order, n, rects, tiles_x, tiles_y);
+  const std::vector<Splat<T>> splats = PrepareSplats(n, means2d, conics, opac, order, W, H);
   const int64_t tiles = static_cast<int64_t>(tiles_x) * tiles_y;
   const int workers = static_cast<int>(std::max<int64_t>(1, std::min<int64_t>(NumThreads(), tiles)));
   // Gaussians straddling tiles are handled by several workers: each accumulates into its
@@ -398,24 +454,28 @@ void Backward(int64_t n, int64_t F, int W, int H, const T* means2d, const T* con
     std::vector<T> gf(F);
     for (int64_t kk = max_last - 1; kk >= 0; --kk) {
       const int32_t g = lists.ids[begin + kk];
-      const Splat<T> s = LoadSplat(means2d, conics, opac, g, x0, y0, x1, y1);
+      const Splat<T> s = ClipToTile(splats[g], x0, y0, x1, y1);
       if (!s.live) continue;
       const T* f = feats + g * F;
       T gmx = 0, gmy = 0, gca = 0, gcb = 0, gcc = 0, gop = 0;
       std::fill(gf.begin(), gf.end(), T(0));
+      T gf0 = 0, gf1 = 0, gf2 = 0, gf3 = 0;
+      const T f0 = f[0], f1 = F > 1 ? f[1] : T(0), f2 = F > 2 ? f[2] : T(0), f3 = F > 3 ? f[3] : T(0);
       bool any = false;
-      const int len = s.px1 - s.px0 + 1;
       for (int py = s.py0; py <= s.py1; ++py) {
+        int lo, hi;
+        if (!s.RowSpan(py, &lo, &hi)) continue;
+        const int len = hi - lo + 1;
         const T dy = T(py) - s.my;
         T row_gauss[kTile], row_dx[kTile];
         for (int i = 0; i < len; ++i) {
-          const T dx = T(s.px0 + i) - s.mx;
+          const T dx = T(lo + i) - s.mx;
           const T power = T(-0.5) * (s.a * dx * dx + s.c * dy * dy) - s.b * dx * dy;
           const T gauss = ExpNonPositive(std::min(power, T(0)));
           row_gauss[i] = power > T(0) ? T(0) : gauss;
           row_dx[i] = dx;
         }
-        const int row = (py - y0) * kTile + (s.px0 - x0);
+        const int row = (py - y0) * kTile + (lo - x0);
         for (int i = 0; i < len; ++i) {
           const int p = row + i;
           if (kk >= last_k[p]) continue;
@@ -431,10 +491,25 @@ void Backward(int64_t n, int64_t F, int W, int H, const T* means2d, const T* con
           T* rp = rest.data() + p * F;
           const T* gp = gpix.data() + p * F;
           T dl_dalpha = ga[p] * tfinal[p] / one_minus;
-          for (int64_t j = 0; j < F; ++j) {
-            gf[j] += w * gp[j];
-            dl_dalpha += gp[j] * (f[j] - rp[j]) * t_before;
-            rp[j] = alpha * f[j] + one_minus * rp[j];
+          if constexpr (kF == 4) {
+            // Spelled out: keeps the four feature gradients in registers.
+            const T g0 = gp[0], g1 = gp[1], g2 = gp[2], g3 = gp[3];
+            const T r0 = rp[0], r1 = rp[1], r2 = rp[2], r3 = rp[3];
+            gf0 += w * g0;
+            gf1 += w * g1;
+            gf2 += w * g2;
+            gf3 += w * g3;
+            dl_dalpha += (g0 * (f0 - r0) + g1 * (f1 - r1) + g2 * (f2 - r2) + g3 * (f3 - r3)) * t_before;
+            rp[0] = alpha * f0 + one_minus * r0;
+            rp[1] = alpha * f1 + one_minus * r1;
+            rp[2] = alpha * f2 + one_minus * r2;
+            rp[3] = alpha * f3 + one_minus * r3;
+          } else {
+            for (int64_t j = 0; j < F; ++j) {
+              gf[j] += w * gp[j];
+              dl_dalpha += gp[j] * (f[j] - rp[j]) * t_before;
+              rp[j] = alpha * f[j] + one_minus * rp[j];
+            }
           }
           trans[p] = t_before;
           if (raw <= T(kMaxAlpha)) {
@@ -456,7 +531,14 @@ void Backward(int64_t n, int64_t F, int W, int H, const T* means2d, const T* con
       gb[3] += gcb;
       gb[4] += gcc;
       gb[5] += gop;
-      for (int64_t j = 0; j < F; ++j) gb[6 + j] += gf[j];
+      if constexpr (kF == 4) {
+        gb[6] += gf0;
+        gb[7] += gf1;
+        gb[8] += gf2;
+        gb[9] += gf3;
+      } else {
+        for (int64_t j = 0; j < F; ++j) gb[6 + j] += gf[j];
+      }
     }
   });
 
@@ -485,6 +567,18 @@ void Backward(int64_t n, int64_t F, int W, int H, const T* means2d, const T* con
 
 // ---------------------------------------------------------------------------------------
 // FFI handlers
+
+template <typename T, typename... Args>
+void ForwardDispatch(int64_t n, int64_t F, Args... args) {
+  if (F == 4) Forward<T, 4>(n, F, args...);
+  else Forward<T, 0>(n, F, args...);
+}
+
+template <typename T, typename... Args>
+void BackwardDispatch(int64_t n, int64_t F, Args... args) {
+  if (F == 4) Backward<T, 4>(n, F, args...);
+  else Backward<T, 0>(n, F, args...);
+}
 
 ffi::Error CheckShapes(const ffi::AnyBuffer& means2d, const ffi::AnyBuffer& conics, const ffi::AnyBuffer& opac,
                        const ffi::AnyBuffer& feats, const ffi::AnyBuffer& depths, ffi::Buffer<ffi::S32> rects,
@@ -516,12 +610,12 @@ ffi::Error ForwardImpl(ffi::AnyBuffer means2d, ffi::AnyBuffer conics, ffi::AnyBu
   if (width <= 0 || height <= 0) return ffi::Error::InvalidArgument("image size must be positive");
   const int W = static_cast<int>(width), H = static_cast<int>(height);
   if (means2d.element_type() == ffi::F32) {
-    Forward<float>(n, F, W, H, means2d.typed_data<float>(), conics.typed_data<float>(), opac.typed_data<float>(),
+    ForwardDispatch<float>(n, F, W, H, means2d.typed_data<float>(), conics.typed_data<float>(), opac.typed_data<float>(),
                    feats.typed_data<float>(), depths.typed_data<float>(), rects.typed_data(),
                    out->typed_data<float>(), final_t->typed_data<float>(), last->typed_data(),
                    n_touched->typed_data(), order->typed_data());
   } else {
-    Forward<double>(n, F, W, H, means2d.typed_data<double>(), conics.typed_data<double>(),
+    ForwardDispatch<double>(n, F, W, H, means2d.typed_data<double>(), conics.typed_data<double>(),
                     opac.typed_data<double>(), feats.typed_data<double>(), depths.typed_data<double>(),
                     rects.typed_data(), out->typed_data<double>(), final_t->typed_data<double>(),
                     last->typed_data(), n_touched->typed_data(), order->typed_data());
@@ -541,13 +635,13 @@ ffi::Error BackwardImpl(ffi::AnyBuffer means2d, ffi::AnyBuffer conics, ffi::AnyB
   if (g_out.element_count() != static_cast<size_t>(W) * H * F)
     return ffi::Error::InvalidArgument("output cotangent must be [H, W, F]");
   if (means2d.element_type() == ffi::F32) {
-    Backward<float>(n, F, W, H, means2d.typed_data<float>(), conics.typed_data<float>(), opac.typed_data<float>(),
+    BackwardDispatch<float>(n, F, W, H, means2d.typed_data<float>(), conics.typed_data<float>(), opac.typed_data<float>(),
                     feats.typed_data<float>(), rects.typed_data(), order.typed_data(),
                     final_t.typed_data<float>(), last.typed_data(), g_out.typed_data<float>(),
                     g_alpha.typed_data<float>(), g_means2d->typed_data<float>(), g_conics->typed_data<float>(),
                     g_opac->typed_data<float>(), g_feats->typed_data<float>());
   } else {
-    Backward<double>(n, F, W, H, means2d.typed_data<double>(), conics.typed_data<double>(),
+    BackwardDispatch<double>(n, F, W, H, means2d.typed_data<double>(), conics.typed_data<double>(),
                      opac.typed_data<double>(), feats.typed_data<double>(), rects.typed_data(),
                      order.typed_data(), final_t.typed_data<double>(), last.typed_data(),
                      g_out.typed_data<double>(), g_alpha.typed_data<double>(), g_means2d->typed_data<double>(),
