@@ -376,3 +376,36 @@ def test_odd_image_size_and_threads_deterministic(monkeypatch):
     out = jax.jit(render, static_argnums=5)(*scene, cam, jnp.eye(4))
     ref = jax.jit(render_reference, static_argnums=5)(*scene, cam, jnp.eye(4))
     assert_outputs_close(out, ref, atol=2e-5)
+
+
+def test_projection_matches_numpy_ewa(x64):
+    """The JAX projection against a plain numpy EWA with matrices, Gaussian by Gaussian."""
+    from udgs_jax.geometry import quat_wxyz_to_rotmat_np
+
+    scene = random_scene(21, n=25, spread=1.5)
+    T = np.asarray(pose(21, mag=0.2))
+    proj = project(scene[0], scene[1], scene[2], scene[4], CAM, jnp.asarray(T))
+    W, t = T[:3, :3], T[:3, 3]
+    limx, limy = 1.3 * CAM.width / (2 * CAM.fx), 1.3 * CAM.height / (2 * CAM.fy)
+    for i in range(25):
+        p = W @ scene[0][i] + t
+        if p[2] <= 0.01:
+            assert int(proj.radii[i]) == 0
+            continue
+        x = np.clip(p[0] / p[2], -limx, limx) * p[2]
+        y = np.clip(p[1] / p[2], -limy, limy) * p[2]
+        J = np.array([[CAM.fx / p[2], 0, -CAM.fx * x / p[2] ** 2], [0, CAM.fy / p[2], -CAM.fy * y / p[2] ** 2]])
+        Rq = quat_wxyz_to_rotmat_np(scene[2][i])
+        S = np.diag(scene[1][i])
+        cov3 = Rq @ S @ S @ Rq.T
+        cov2 = J @ W @ cov3 @ W.T @ J.T + 0.3 * np.eye(2)
+        inv = np.linalg.inv(cov2)
+        np.testing.assert_allclose(np.asarray(proj.conics[i]), [inv[0, 0], inv[0, 1], inv[1, 1]], rtol=1e-9)
+        uv = [CAM.fx * p[0] / p[2] + CAM.cx, CAM.fy * p[1] / p[2] + CAM.cy]
+        np.testing.assert_allclose(np.asarray(proj.means2d[i]), uv, rtol=1e-12)
+        np.testing.assert_allclose(float(proj.depths[i]), p[2], rtol=1e-12)
+        r = np.ceil(3 * np.sqrt(np.linalg.eigvalsh(cov2).max()))
+        x0 = np.clip(np.floor((uv[0] - r) / 16), 0, 4)
+        x1 = np.clip(np.floor((uv[0] + r + 15) / 16), 0, 4)
+        if x1 > x0:
+            assert int(proj.radii[i]) == r

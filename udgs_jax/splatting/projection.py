@@ -100,19 +100,17 @@ def project(
     tan_x, tan_y = cam.tan_half_fov
     tx = jnp.clip(x * inv_z, -1.3 * tan_x, 1.3 * tan_x) * z
     ty = jnp.clip(y * inv_z, -1.3 * tan_y, 1.3 * tan_y) * z
-    zero = jnp.zeros_like(z)
-    J = jnp.stack(
-        [
-            jnp.stack([cam.fx * inv_z, zero, -cam.fx * tx * inv_z * inv_z], -1),
-            jnp.stack([zero, cam.fy * inv_z, -cam.fy * ty * inv_z * inv_z], -1),
-        ],
-        -2,
-    )  # [N, 2, 3]
-    cov_c = R @ covariance3d(safe_scales, safe_quats) @ R.T
-    cov2d = J @ cov_c @ jnp.swapaxes(J, -1, -2)
-    a = cov2d[:, 0, 0] + LOW_PASS
-    b = cov2d[:, 0, 1]
-    c = cov2d[:, 1, 1] + LOW_PASS
+    # Sigma2d = (J R M)(J R M)^T with M = R_q diag(s), written as [N]-wise arithmetic:
+    # XLA's CPU batched 3x3 matmuls cost several times more than these fused loops.
+    # J = [[fx/z, 0, -fx tx/z^2], [0, fy/z, -fy ty/z^2]]; rows of A = J R are [N, 3].
+    a0 = (cam.fx * inv_z)[:, None] * R[0][None, :] - (cam.fx * tx * inv_z * inv_z)[:, None] * R[2][None, :]
+    a1 = (cam.fy * inv_z)[:, None] * R[1][None, :] - (cam.fy * ty * inv_z * inv_z)[:, None] * R[2][None, :]
+    M = quat_to_rotmat(safe_quats) * safe_scales[:, None, :]  # [N, 3, 3], M[:, i, k] = Rq_ik s_k
+    b0 = jnp.sum(a0[:, :, None] * M, axis=1)  # rows of A M, [N, 3]
+    b1 = jnp.sum(a1[:, :, None] * M, axis=1)
+    a = jnp.sum(b0 * b0, axis=-1) + LOW_PASS
+    b = jnp.sum(b0 * b1, axis=-1)
+    c = jnp.sum(b1 * b1, axis=-1) + LOW_PASS
     det = a * c - b * b
     ok = in_front & (det > 0)
     safe_det = jnp.where(ok, det, 1.0)
