@@ -31,6 +31,15 @@ from udgs_jax.slam.tracking import render_view, track_step
 log = logging.getLogger(__name__)
 
 
+def _inv(T: np.ndarray) -> np.ndarray:
+    """Closed-form rigid inverse (never raises; NaN in -> NaN out)."""
+    T = np.asarray(T, np.float64)
+    out = np.eye(4)
+    out[:3, :3] = T[:3, :3].T
+    out[:3, 3] = -T[:3, :3].T @ T[:3, 3]
+    return out
+
+
 class SlamError(RuntimeError):
     """The SLAM run cannot go on (bad input, or tracking diverged repeatedly)."""
 
@@ -248,6 +257,9 @@ def run(
             t0 = time.perf_counter()
             n_track_iters += int(info.iters)
             info_d.update(track_loss=float(info.loss), iters=int(info.iters))
+            R = np.asarray(info.pose, np.float64)[:3, :3]
+            if bool(info.ok) and not np.allclose(R.T @ R, np.eye(3), atol=1e-3):
+                info = info._replace(ok=np.asarray(False))
             if not bool(info.ok):
                 diverged.append(i)
                 consecutive_bad += 1
@@ -291,7 +303,7 @@ def run(
                 else:
                     t_host += time.perf_counter() - t0
         timestamps.append(frame.timestamp)
-        tracked.append(np.linalg.inv(np.asarray(pose_cw, np.float64)))
+        tracked.append(_inv(pose_cw))
         infos.append(info_d)
         if on_frame is not None:
             on_frame(i, info_d)
@@ -309,7 +321,7 @@ def run(
     poses = tracked.copy()
     kf_poses = np.asarray(state.kfs.poses, np.float64)
     for slot, fi in enumerate(mapper.kf_frames):
-        poses[fi] = np.linalg.inv(kf_poses[slot])
+        poses[fi] = _inv(kf_poses[slot])
     n = len(timestamps)
     stats = {
         "frames": n, "wall_s": wall, "fps": n / wall, "keyframes": len(mapper.kf_frames),

@@ -89,6 +89,10 @@ def map_step(state: SlamState, n_iters, cam: Camera, cfg: SlamConfig) -> tuple[S
         if cfg.map_latest_view:
             picks = picks.at[0].set(latest)
         loss, (gg, kg) = grad_fn(gp, kp, picks)
+        # a degenerate Gaussian (e.g. at the camera centre) can give a non-finite gradient:
+        # zero it rather than let one NaN poison the map and every later pose
+        finite = lambda t: jax.tree.map(lambda x: jnp.where(jnp.isfinite(x), x, 0.0), t)
+        gg, kg = finite(gg), finite(kg)
         gu, go = gopt.update(gg, go, gp)
         gu = {k: u * (m_act if u.ndim == 1 else m_act[:, None]) for k, u in gu.items()}
         ku, ko = kopt.update(kg, ko, kp)

@@ -143,6 +143,7 @@ def track_step(state: SlamState, frame: FrameData, cam: Camera, cfg: SlamConfig)
     def body(c):
         i, p, o, _, _ = c
         loss, gr = grad_fn(p)
+        gr = jax.tree.map(lambda x: jnp.where(jnp.isfinite(x), x, 0.0), gr)
         u, o = opt.update(gr, o, p)
         u = jax.tree.map(lambda a, b: -a * b, u, lr)
         p = optax.apply_updates(p, u)
