@@ -102,7 +102,9 @@ def map_step(state: SlamState, n_iters, cam: Camera, cfg: SlamConfig) -> tuple[S
     c0 = (g.params(), kf_params(kfs), state.gauss_opt, state.kf_opt, jnp.asarray(0.0, jnp.float32))
     gp, kp, go, ko, loss = jax.lax.fori_loop(0, n_iters, body, c0)
     tau = jnp.concatenate([kp["rho"], kp["theta"]], -1)
-    poses = se3_exp(tau) @ kfs.poses
+    from udgs_jax.slam.tracking import orthonormalize
+
+    poses = orthonormalize(se3_exp(tau) @ kfs.poses)
     new_state = state.replace(
         gmap=g.with_params(gp),
         kfs=kfs.replace(poses=poses, exposure=kp["exposure"]),

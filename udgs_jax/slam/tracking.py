@@ -16,7 +16,7 @@ import jax.numpy as jnp
 import optax
 
 from udgs_jax.gaussians import activate
-from udgs_jax.geometry import Camera, pose_inverse, retract
+from udgs_jax.geometry import Camera, make_pose, pose_inverse, quat_to_rotmat, retract, rotmat_to_quat
 from udgs_jax.slam.config import SlamConfig
 from udgs_jax.slam.losses import rgb_gradient_mask, tracking_loss
 from udgs_jax.slam.state import FrameData, SlamState
@@ -98,6 +98,11 @@ def align_depth(out, depth, valid, mode: str, alpha_min: float = 0.95):
     return s, sh
 
 
+def orthonormalize(T: jnp.ndarray) -> jnp.ndarray:
+    """Project the rotation of ``T`` back onto SO(3) (float32 products drift off it)."""
+    return make_pose(quat_to_rotmat(rotmat_to_quat(T[..., :3, :3])), T[..., :3, 3])
+
+
 @functools.partial(jax.jit, static_argnames=("cam", "cfg"))
 def track_step(state: SlamState, frame: FrameData, cam: Camera, cfg: SlamConfig) -> tuple[SlamState, TrackInfo]:
     """Track one frame against the map; returns the new state and :class:`TrackInfo`.
@@ -152,14 +157,14 @@ def track_step(state: SlamState, frame: FrameData, cam: Camera, cfg: SlamConfig)
     c0 = (jnp.asarray(0, jnp.int32), p0, opt.init(p0), jnp.asarray(jnp.inf, jnp.float32), jnp.asarray(0.0, jnp.float32))
     iters, p, _, _, loss = jax.lax.while_loop(cond, body, c0)
 
-    T = retract(p["tau"], T_init)
+    T = orthonormalize(retract(p["tau"], T_init))
     out = render(*gs, cam, T)
     visible = out.visible & g.active
     ok = jnp.all(jnp.isfinite(T)) & jnp.isfinite(loss) & (loss < cfg.max_track_loss)
     new_state = state.replace(
         gmap=g.replace(n_obs=g.n_obs + visible.astype(jnp.int32)),
         pose=T,
-        velocity=T @ pose_inverse(T_prev),
+        velocity=orthonormalize(T @ pose_inverse(orthonormalize(T_prev))),
         exposure=p["exposure"],
         frame=state.frame + 1,
     )
