@@ -144,6 +144,20 @@ def test_nan_depth_names_frame(frames):
         run(empty, SlamConfig(**FAST))
 
 
+def test_missing_depth_mid_sequence_tracks_on_colour(frames, caplog):
+    """A frame without depth (as fr3_teddy's frame 133) is tracked on colour, never a keyframe."""
+    seq = list(frames[:5])
+    f = seq[2]
+    seq[2] = Frame(f.index, f.timestamp, f.rgb, None, f.pose_c2w, f.valid_mask, f.camera)
+    with caplog.at_level(logging.WARNING):
+        res = run(seq, SlamConfig(**FAST))
+    assert 2 not in res.kf_frames
+    assert not res.frame_info[2]["has_depth"]
+    assert any("no depth" in r.getMessage() for r in caplog.records)
+    # Colour alone constrains that frame less (1.3 cm measured vs ~0.5 cm with depth).
+    assert _ate(res, seq) < 0.02
+
+
 # ---------------------------------------------------------------------------------------
 # unit tests
 

@@ -79,18 +79,30 @@ def _frame_name(frame: Frame) -> str:
     return f"frame {frame.index}" + (f" ({frame.rgb_path})" if frame.rgb_path else "")
 
 
-def prepare_frame(frame: Frame, depth: Optional[np.ndarray], cfg: SlamConfig) -> FrameData:
-    """Checks the depth (clear errors naming the frame), applies range and IQR filter."""
+def prepare_frame(frame: Frame, depth: Optional[np.ndarray], cfg: SlamConfig, allow_missing: bool = False) -> FrameData:
+    """Checks the depth (clear errors naming the frame), applies range and IQR filter.
+
+    With ``allow_missing`` (every frame but the first), a frame without depth (``None``, as
+    when no sensor depth lies within the association tolerance) or with almost no valid
+    depth is returned with an all-invalid depth mask and a warning: it is tracked on colour
+    alone and never becomes a keyframe. Non-finite depth is always an error.
+    """
+    rgb_valid = np.asarray(frame.valid_mask, bool)
     if depth is None:
-        raise SlamError(f"{_frame_name(frame)}: no depth (no sensor depth within tolerance, or the source gave none)")
+        if not allow_missing:
+            raise SlamError(f"{_frame_name(frame)}: no depth (no sensor depth within tolerance, or the source gave none)")
+        log.warning("%s: no depth; tracked on colour alone, not a keyframe candidate", _frame_name(frame))
+        return _without_depth(frame, rgb_valid)
     depth = np.asarray(depth, np.float32)
     if depth.shape != frame.rgb.shape[:2]:
         raise SlamError(f"{_frame_name(frame)}: depth shape {depth.shape} differs from the image {frame.rgb.shape[:2]}")
     bad = ~np.isfinite(depth)
     if bad.any():
         raise SlamError(f"{_frame_name(frame)}: depth has {int(bad.sum())} non-finite values (NaN/inf)")
-    rgb_valid = np.asarray(frame.valid_mask, bool)
     valid = rgb_valid & (depth > cfg.min_depth) & (depth < cfg.max_depth)
+    if valid.mean() < 0.01 and allow_missing:
+        log.warning("%s: only %d pixels of valid depth; tracked on colour alone", _frame_name(frame), int(valid.sum()))
+        return _without_depth(frame, rgb_valid)
     if valid.mean() < 0.01:
         raise SlamError(
             f"{_frame_name(frame)}: only {int(valid.sum())} pixels of valid depth in "
@@ -105,6 +117,16 @@ def prepare_frame(frame: Frame, depth: Optional[np.ndarray], cfg: SlamConfig) ->
         rgb=jnp.asarray(frame.rgb, jnp.float32) / 255.0,
         depth=jnp.asarray(np.where(valid, depth, 0.0)),
         depth_valid=dv,
+        rgb_valid=jnp.asarray(rgb_valid),
+    )
+
+
+def _without_depth(frame: Frame, rgb_valid: np.ndarray) -> FrameData:
+    h, w = frame.rgb.shape[:2]
+    return FrameData(
+        rgb=jnp.asarray(frame.rgb, jnp.float32) / 255.0,
+        depth=jnp.zeros((h, w), jnp.float32),
+        depth_valid=jnp.zeros((h, w), bool),
         rgb_valid=jnp.asarray(rgb_valid),
     )
 
@@ -227,8 +249,9 @@ def run(
         depth = depth_fn(frame) if depth_fn is not None else frame.depth
         t_depth += time.perf_counter() - t0
         t0 = time.perf_counter()
-        fd = prepare_frame(frame, depth, cfg)
-        info_d: dict = {"frame": i}
+        fd = prepare_frame(frame, depth, cfg, allow_missing=i > 0)
+        has_depth = bool(np.asarray(fd.depth_valid).any())
+        info_d: dict = {"frame": i, "has_depth": has_depth}
         if i == 0:
             cam = frame.camera
             if cfg.track_scale < 1 and (cam.width % round(1 / cfg.track_scale) or cam.height % round(1 / cfg.track_scale)):
@@ -280,6 +303,7 @@ def run(
                     iou_thresh=cfg.kf_iou, min_dist=cfg.kf_min_dist, max_dist=cfg.kf_max_dist,
                     max_interval=cfg.kf_max_interval,
                 )
+                kf = kf and has_depth  # a frame without depth cannot seed Gaussians
                 info_d.update(keyframe=kf, **kinfo)
                 if kf:
                     need = G.insertion_mask(info.depth, np.asarray(fd.depth_valid), info.alpha, info.depth_render,
