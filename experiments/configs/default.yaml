@@ -59,6 +59,8 @@ init_iters: 100
 map_iters_kf: 30
 # Mapping iterations after each non-keyframe.
 map_iters_frame: 2
+# Closing refinement over all keyframes after the last frame (0 = off).
+final_refine_iters: 0
 # Keyframes rendered per mapping iteration, sampled from W = W_k u W_r (a stochastic estimate of the sum in Eq. 11).
 map_views_per_iter: 2
 # Always include the newest keyframe in each mapping iteration.

@@ -50,6 +50,8 @@ DOCS: dict[str, str] = {
     "init_iters": "Map-only iterations on the first frame (paper Sec. 4.4).",
     "map_iters_kf": "Mapping iterations after each new keyframe.",
     "map_iters_frame": "Mapping iterations after each non-keyframe.",
+    "final_refine_iters": "Iterations of a closing map refinement over views drawn from all keyframes "
+    "(Gaussians only; MonoGS's colour refinement). Runs after the last frame, inside the timed run.",
     "map_views_per_iter": "Keyframes rendered per mapping iteration, sampled from W = W_k u W_r "
     "(a stochastic estimate of the sum in Eq. 11).",
     "map_latest_view": "Always include the newest keyframe in each mapping iteration.",
@@ -119,6 +121,7 @@ class SlamConfig:
     init_iters: int = 100
     map_iters_kf: int = 30
     map_iters_frame: int = 2
+    final_refine_iters: int = 0
     map_views_per_iter: int = 2
     map_latest_view: bool = True
     lr_means: float = 0.0005
@@ -161,7 +164,7 @@ class SlamConfig:
             raise ValueError("window_size must be >= 2")
         if not 0 < self.track_scale <= 1:
             raise ValueError("track_scale must be in (0, 1]")
-        for k in ("track_iters", "init_iters", "map_iters_kf", "map_iters_frame", "capacity", "kf_capacity"):
+        for k in ("track_iters", "init_iters", "map_iters_kf", "map_iters_frame", "final_refine_iters", "capacity", "kf_capacity"):
             if getattr(self, k) < 0:
                 raise ValueError(f"{k} must be >= 0")
 

@@ -22,7 +22,7 @@ from udgs_jax.data.tum import DataError, Frame
 from udgs_jax.geometry import Camera
 from udgs_jax.slam import keyframes as KF
 from udgs_jax.slam.config import SlamConfig
-from udgs_jax.slam.mapping import map_step
+from udgs_jax.slam.mapping import map_step, refine_step
 from udgs_jax.slam.state import (
     FrameData, SlamState, empty_keyframes, gauss_optimizer, grow_opt_state, init_state, kf_optimizer, kf_params,
 )
@@ -339,6 +339,11 @@ def run(
         pbar.close()
     if state is None:
         raise SlamError("no frames")
+    if cfg.final_refine_iters > 0:
+        t0 = time.perf_counter()
+        state, _ = refine_step(state, cfg.final_refine_iters, cam, cfg)
+        jax.block_until_ready(state)
+        t_map += time.perf_counter() - t0
     jax.block_until_ready(state)
     wall = time.perf_counter() - t_start
     tracked = np.stack(tracked)

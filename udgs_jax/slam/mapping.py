@@ -51,6 +51,24 @@ def map_step(state: SlamState, n_iters, cam: Camera, cfg: SlamConfig) -> tuple[S
     """Run ``n_iters`` mapping iterations; returns ``(state, last loss)``."""
     key, k_win, k_it = jax.random.split(state.key, 3)
     views, pose_mask, in_win = window_sets(state, k_win, cfg.n_random_past)
+    return _iterate(state, n_iters, cam, cfg, key, k_it, views, pose_mask, in_win, cfg.map_latest_view)
+
+
+@functools.partial(jax.jit, static_argnames=("cam", "cfg"))
+def refine_step(state: SlamState, n_iters, cam: Camera, cfg: SlamConfig) -> tuple[SlamState, jnp.ndarray]:
+    """Final map refinement: ``n_iters`` iterations over views drawn from *all* keyframes.
+
+    Only the Gaussians move (poses and exposures stay as mapped), as in MonoGS's closing
+    colour refinement; it sharpens the map for rendering after tracking has finished.
+    """
+    key, k_it = jax.random.split(state.key)
+    K = state.kfs.capacity
+    views = jnp.where(state.kfs.used, jnp.arange(K, dtype=jnp.int32), -1)
+    none = jnp.zeros((K,), bool)
+    return _iterate(state, n_iters, cam, cfg, key, k_it, views, none, none, False)
+
+
+def _iterate(state, n_iters, cam, cfg, key, k_it, views, pose_mask, in_win, force_latest):
     view_ok = views >= 0
     kfs = state.kfs
     g = state.gmap
@@ -86,7 +104,7 @@ def map_step(state: SlamState, n_iters, cam: Camera, cfg: SlamConfig) -> tuple[S
         gp, kp, go, ko, _ = c
         ki = jax.random.fold_in(k_it, i)
         picks = views[jax.random.categorical(ki, logits, shape=(V,))]
-        if cfg.map_latest_view:
+        if force_latest:
             picks = picks.at[0].set(latest)
         loss, (gg, kg) = grad_fn(gp, kp, picks)
         # a degenerate Gaussian (e.g. at the camera centre) can give a non-finite gradient:
