@@ -27,11 +27,14 @@ RUNS: dict[str, list[str]] = {
     "fr1_xyz-320-sensor-nofilter": ["--seq", "fr1_xyz", *FAST, "--no-filter"],
     "fr1_xyz-320-fastdepth": ["--seq", "fr1_xyz", *FAST, "--depth", "fastdepth"],
     "fr1_xyz-320-fastdepth-nofilter": ["--seq", "fr1_xyz", *FAST, "--depth", "fastdepth", "--no-filter"],
+    "fr1_xyz-320-fastdepth-align": ["--seq", "fr1_xyz", *FAST, "--depth", "fastdepth", "--set", "align_depth=scale"],
     "fr1_xyz-640-sensor": ["--seq", "fr1_xyz", *FAST, "--scale", "1.0"],
     "fr3_teddy-320-sensor": ["--seq", "fr3_teddy", *FAST],
     "fr3_teddy-320-sensor-nofilter": ["--seq", "fr3_teddy", *FAST, "--no-filter"],
     "fr3_teddy-320-fastdepth": ["--seq", "fr3_teddy", *FAST, "--depth", "fastdepth"],
     "fr3_teddy-320-fastdepth-nofilter": ["--seq", "fr3_teddy", *FAST, "--depth", "fastdepth", "--no-filter"],
+    "fr3_teddy-320-fastdepth-align": ["--seq", "fr3_teddy", *FAST, "--depth", "fastdepth", "--set",
+                                      "align_depth=scale"],
     "fr3_teddy-640-sensor": ["--seq", "fr3_teddy", *FAST, "--scale", "1.0"],
 }
 

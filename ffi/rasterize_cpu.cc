@@ -61,10 +61,12 @@ int NumThreads() {
   return hc == 0 ? 1 : static_cast<int>(hc);
 }
 
-// Runs fn(worker, item) for item in [0, n) on up to NumThreads() threads, items handed out
-// dynamically (tiles differ a lot in cost).
+// Runs fn(worker, item) for item in [0, n) on up to max_workers threads. Items are handed
+// out dynamically (tiles differ a lot in cost) unless `interleaved`: then worker w takes
+// items w, w + workers, ... in order, so that what each worker accumulates, and hence
+// the floating-point sums of the backward pass, are the same on every run.
 template <typename Fn>
-void ParallelFor(int64_t n, int max_workers, Fn&& fn) {
+void ParallelFor(int64_t n, int max_workers, Fn&& fn, bool interleaved = false) {
   int workers = static_cast<int>(std::min<int64_t>(std::max(1, max_workers), std::max<int64_t>(n, 1)));
   if (workers <= 1) {
     for (int64_t i = 0; i < n; ++i) fn(0, i);
@@ -72,6 +74,10 @@ void ParallelFor(int64_t n, int max_workers, Fn&& fn) {
   }
   std::atomic<int64_t> next{0};
   auto body = [&](int w) {
+    if (interleaved) {
+      for (int64_t i = w; i < n; i += workers) fn(w, i);
+      return;
+    }
     for (;;) {
       int64_t i = next.fetch_add(1, std::memory_order_relaxed);
       if (i >= n) break;
@@ -540,7 +546,7 @@ void Backward(int64_t n, int64_t F_, int W, int H, const T* means2d, const T* co
         for (int64_t j = 0; j < F; ++j) gb[6 + j] += gf[j];
       }
     }
-  });
+  }, /*interleaved=*/true);
 
   // Sum the workers' buffers (in parallel over Gaussians).
   const int64_t chunk = 4096;

@@ -409,3 +409,14 @@ def test_projection_matches_numpy_ewa(x64):
         x1 = np.clip(np.floor((uv[0] + r + 15) / 16), 0, 4)
         if x1 > x0:
             assert int(proj.radii[i]) == r
+
+
+def test_backward_is_deterministic():
+    """Same inputs, same gradients, bit for bit (tiles are assigned to threads statically)."""
+    scene = random_scene(31, n=400, dtype=np.float32, spread=1.5)
+    w = _weights(31, jnp.float32)
+    f = jax.jit(jax.grad(functools.partial(_loss, render, w), argnums=(0, 3, 4)))
+    args = (*scene, jnp.zeros(6, jnp.float32), jnp.eye(4, dtype=jnp.float32))
+    a, b = f(*args), f(*args)
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
