@@ -60,16 +60,19 @@ class Camera:
         """The 3x3 intrinsic matrix, float64 numpy."""
         return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
 
-    def scaled(self, factor: float) -> "Camera":
-        """Intrinsics of the image resized by ``factor`` (e.g. 0.5 for 640x480 -> 320x240).
+    def resized(self, width: int, height: int) -> "Camera":
+        """Intrinsics of the image resized to ``width x height`` by ``cv2.resize`` or by
+        block averaging.
 
-        Matches ``cv2.resize``, which aligns pixel *centres*: with pixel ``i`` at point
-        ``i``, a point ``u`` maps to ``(u + 0.5) s - 0.5`` with ``s = new / old`` per axis.
+        Both align pixel *centres*: with pixel ``i`` at point ``i``, a point ``u`` maps to
+        ``(u + 0.5) s - 0.5`` with ``s = new / old`` per axis.
         """
-        w = int(round(self.width * factor))
-        h = int(round(self.height * factor))
-        sx, sy = w / self.width, h / self.height
-        return Camera(self.fx * sx, self.fy * sy, (self.cx + 0.5) * sx - 0.5, (self.cy + 0.5) * sy - 0.5, w, h)
+        sx, sy = width / self.width, height / self.height
+        return Camera(self.fx * sx, self.fy * sy, (self.cx + 0.5) * sx - 0.5, (self.cy + 0.5) * sy - 0.5, width, height)
+
+    def scaled(self, factor: float) -> "Camera":
+        """:meth:`resized` by ``factor`` (e.g. 0.5 for 640x480 -> 320x240)."""
+        return self.resized(int(round(self.width * factor)), int(round(self.height * factor)))
 
     @property
     def tan_half_fov(self) -> tuple[float, float]:

@@ -73,21 +73,10 @@ def calibration(family_or_name: str) -> tuple[Camera, np.ndarray]:
 
 
 def resized_camera(camera: Camera, width: int, height: int) -> Camera:
-    """Intrinsics after ``cv2.resize`` of the image to ``width x height``.
-
-    OpenCV's resize aligns pixel centres (new pixel ``j`` samples old point
-    ``(j + 0.5) / s - 0.5``), so the principal point moves by ``0.5 (s - 1)`` beyond the
-    plain scaling that ``Camera.scaled`` applies; at half resolution that is 0.25 px.
-    """
-    sx, sy = width / camera.width, height / camera.height
-    return Camera(
-        camera.fx * sx,
-        camera.fy * sy,
-        (camera.cx + 0.5) * sx - 0.5,
-        (camera.cy + 0.5) * sy - 0.5,
-        width,
-        height,
-    )
+    """Intrinsics after ``cv2.resize`` of the image to ``width x height``
+    (:meth:`Camera.resized`: OpenCV aligns pixel centres, which moves the principal point
+    by ``0.5 (s - 1)`` beyond plain scaling)."""
+    return camera.resized(width, height)
 
 
 # ---------------------------------------------------------------------------------------

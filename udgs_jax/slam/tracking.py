@@ -50,8 +50,7 @@ def block_camera(cam: Camera, f: int) -> Camera:
     """Intrinsics of the image block-averaged by an integer factor ``f`` (pixel centres)."""
     if f == 1:
         return cam
-    s = 1.0 / f
-    return Camera(cam.fx * s, cam.fy * s, (cam.cx + 0.5) * s - 0.5, (cam.cy + 0.5) * s - 0.5, cam.width // f, cam.height // f)
+    return cam.resized(cam.width // f, cam.height // f)
 
 
 def _blocks(x: jnp.ndarray, f: int) -> jnp.ndarray:
