@@ -36,6 +36,8 @@ RUNS: dict[str, list[str]] = {
     "fr3_teddy-320-fastdepth-align": ["--seq", "fr3_teddy", *FAST, "--depth", "fastdepth", "--set",
                                       "align_depth=scale"],
     "fr3_teddy-640-sensor": ["--seq", "fr3_teddy", *FAST, "--scale", "1.0"],
+    # Rendering quality for a longer closing refinement (PSNR vs FPS trade-off).
+    "fr3_teddy-320-sensor-refine2000": ["--seq", "fr3_teddy", *FAST, "--set", "final_refine_iters=2000"],
 }
 
 
