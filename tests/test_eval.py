@@ -182,7 +182,6 @@ def test_lpips_unavailable_without_weights(monkeypatch, tmp_path):
     assert m(np.zeros((32, 32, 3)), np.zeros((32, 32, 3))) is None
 
 
-@pytest.mark.slow
 def test_lpips_plumbing_random_weights():
     pytest.importorskip("torch", reason="torch not installed")
     m = Lpips(allow_random_weights=True, seed=0)
