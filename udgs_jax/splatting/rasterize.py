@@ -28,7 +28,19 @@ class RasterizerBuildError(ImportError):
     """The compiled rasterizer is missing or does not match this Python code."""
 
 
-def _load_and_register() -> tuple[bool, bool]:
+def _register(module, what: str, platform: str) -> None:
+    """Check a compiled kernel module's FFI version and register its targets."""
+    if module.abi_version() != ABI_VERSION:
+        raise RasterizerBuildError(
+            f"The compiled {what} rasterizer implements FFI version {module.abi_version()}, "
+            f"the Python side expects {ABI_VERSION}: the build is stale. {_REBUILD}"
+        )
+    for name, capsule in module.registrations().items():
+        jax.ffi.register_ffi_target(name, capsule, platform=platform)
+
+
+def _load_and_register() -> bool:
+    """Register the CPU kernel (required) and the CUDA one (if built); True if CUDA is."""
     try:
         from udgs_jax.splatting import _rasterizer_cpu  # type: ignore[attr-defined]
     except ImportError as e:
@@ -36,31 +48,16 @@ def _load_and_register() -> tuple[bool, bool]:
             f"The udgs-jax CPU rasterizer (udgs_jax/splatting/_rasterizer_cpu*.so) is not built "
             f"or cannot be loaded ({e}). {_REBUILD}"
         ) from e
-    if _rasterizer_cpu.abi_version() != ABI_VERSION:
-        raise RasterizerBuildError(
-            f"The compiled CPU rasterizer implements FFI version {_rasterizer_cpu.abi_version()}, "
-            f"the Python side expects {ABI_VERSION}: the build is stale. {_REBUILD}"
-        )
-    for name, capsule in _rasterizer_cpu.registrations().items():
-        jax.ffi.register_ffi_target(name, capsule, platform="cpu")
-    has_cuda = False
+    _register(_rasterizer_cpu, "CPU", "cpu")
     try:
         from udgs_jax.splatting import _rasterizer_cuda  # type: ignore[attr-defined]
     except ImportError:
-        pass
-    else:
-        if _rasterizer_cuda.abi_version() != ABI_VERSION:
-            raise RasterizerBuildError(
-                f"The compiled CUDA rasterizer implements FFI version {_rasterizer_cuda.abi_version()}, "
-                f"expected {ABI_VERSION}. {_REBUILD}"
-            )
-        for name, capsule in _rasterizer_cuda.registrations().items():
-            jax.ffi.register_ffi_target(name, capsule, platform="CUDA")
-        has_cuda = True
-    return True, has_cuda
+        return False
+    _register(_rasterizer_cuda, "CUDA", "CUDA")
+    return True
 
 
-_HAS_CPU, HAS_CUDA = _load_and_register()
+HAS_CUDA = _load_and_register()
 
 
 def _check_platform() -> None:
