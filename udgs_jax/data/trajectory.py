@@ -8,7 +8,7 @@ from __future__ import annotations
 import dataclasses
 import os
 from pathlib import Path
-from typing import Union
+from typing import Iterator, Union
 
 import numpy as np
 
@@ -82,6 +82,21 @@ def rotmat_to_quat_xyzw_np(R: np.ndarray) -> np.ndarray:
     return out.reshape(R.shape[:-2] + (4,))
 
 
+def data_lines(path: Path, error: type[Exception], what: str) -> Iterator[tuple[int, str, list[str]]]:
+    """``(line number, stripped line, fields)`` of a TUM text file, comments skipped.
+
+    Lines starting with ``#`` are comments whatever their text; commas count as spaces.
+    Raises ``error`` naming the file when it is missing.
+    """
+    if not path.is_file():
+        raise error(f"{path}: {what} not found")
+    with open(path, "r", encoding="utf-8", errors="replace") as f:
+        for lineno, line in enumerate(f, 1):
+            s = line.strip()
+            if s and not s.startswith("#"):
+                yield lineno, s, s.replace(",", " ").split()
+
+
 def read_tum_trajectory(path: PathLike) -> Trajectory:
     """Read a TUM trajectory file (``groundtruth.txt`` or an estimate).
 
@@ -93,29 +108,22 @@ def read_tum_trajectory(path: PathLike) -> Trajectory:
             not finite; the message names the file and the line.
     """
     path = Path(path)
-    if not path.is_file():
-        raise TrajectoryError(f"{path}: trajectory file not found")
     rows = []
-    with open(path, "r", encoding="utf-8", errors="replace") as f:
-        for lineno, line in enumerate(f, 1):
-            s = line.strip()
-            if not s or s.startswith("#"):
-                continue
-            parts = s.replace(",", " ").split()
-            if len(parts) != 8:
-                raise TrajectoryError(
-                    f"{path}:{lineno}: expected 8 values 'timestamp tx ty tz qx qy qz qw', "
-                    f"found {len(parts)}: {s[:80]!r}"
-                )
-            try:
-                vals = [float(p) for p in parts]
-            except ValueError:
-                raise TrajectoryError(f"{path}:{lineno}: not a number in {s[:80]!r}") from None
-            if not np.all(np.isfinite(vals)):
-                raise TrajectoryError(f"{path}:{lineno}: non-finite value in {s[:80]!r}")
-            if np.linalg.norm(vals[4:8]) < 1e-12:
-                raise TrajectoryError(f"{path}:{lineno}: zero quaternion")
-            rows.append(vals)
+    for lineno, s, parts in data_lines(path, TrajectoryError, "trajectory file"):
+        if len(parts) != 8:
+            raise TrajectoryError(
+                f"{path}:{lineno}: expected 8 values 'timestamp tx ty tz qx qy qz qw', "
+                f"found {len(parts)}: {s[:80]!r}"
+            )
+        try:
+            vals = [float(p) for p in parts]
+        except ValueError:
+            raise TrajectoryError(f"{path}:{lineno}: not a number in {s[:80]!r}") from None
+        if not np.all(np.isfinite(vals)):
+            raise TrajectoryError(f"{path}:{lineno}: non-finite value in {s[:80]!r}")
+        if np.linalg.norm(vals[4:8]) < 1e-12:
+            raise TrajectoryError(f"{path}:{lineno}: zero quaternion")
+        rows.append(vals)
     if not rows:
         return Trajectory(np.zeros((0,)), np.zeros((0, 4, 4)))
     a = np.asarray(rows, dtype=np.float64)

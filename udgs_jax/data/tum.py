@@ -17,7 +17,7 @@ from typing import Iterator, Optional, Sequence, Union
 import cv2
 import numpy as np
 
-from udgs_jax.data.trajectory import Trajectory, TrajectoryError, read_tum_trajectory
+from udgs_jax.data.trajectory import Trajectory, TrajectoryError, data_lines, read_tum_trajectory
 from udgs_jax.geometry import Camera
 
 PathLike = Union[str, os.PathLike]
@@ -130,22 +130,15 @@ def read_file_list(path: PathLike) -> list[tuple[float, list[str]]]:
         DataError: missing file or a line whose first field is not a number.
     """
     path = Path(path)
-    if not path.is_file():
-        raise DataError(f"{path}: file list not found")
     out = []
-    with open(path, "r", encoding="utf-8", errors="replace") as f:
-        for lineno, line in enumerate(f, 1):
-            s = line.strip()
-            if not s or s.startswith("#"):
-                continue
-            parts = s.replace(",", " ").split()
-            try:
-                ts = float(parts[0])
-            except ValueError:
-                raise DataError(f"{path}:{lineno}: timestamp is not a number: {s[:80]!r}") from None
-            if len(parts) < 2:
-                raise DataError(f"{path}:{lineno}: expected 'timestamp filename', got {s[:80]!r}")
-            out.append((ts, parts[1:]))
+    for lineno, s, parts in data_lines(path, DataError, "file list"):
+        try:
+            ts = float(parts[0])
+        except ValueError:
+            raise DataError(f"{path}:{lineno}: timestamp is not a number: {s[:80]!r}") from None
+        if len(parts) < 2:
+            raise DataError(f"{path}:{lineno}: expected 'timestamp filename', got {s[:80]!r}")
+        out.append((ts, parts[1:]))
     return out
 
 
