@@ -41,6 +41,7 @@
 #include <vector>
 
 #include "xla/ffi/api/ffi.h"
+#include "rasterize_signature.h"
 
 namespace ffi = xla::ffi;
 
@@ -659,39 +660,7 @@ ffi::Error BackwardImpl(ffi::AnyBuffer means2d, ffi::AnyBuffer conics, ffi::AnyB
 }  // namespace udgs
 
 XLA_FFI_DEFINE_HANDLER_SYMBOL(UdgsRasterizeForwardCpu, udgs::ForwardImpl,
-                              ffi::Ffi::Bind()
-                                  .Arg<ffi::AnyBuffer>()        // means2d [N, 2]
-                                  .Arg<ffi::AnyBuffer>()        // conics [N, 3]
-                                  .Arg<ffi::AnyBuffer>()        // opacities [N]
-                                  .Arg<ffi::AnyBuffer>()        // features [N, F]
-                                  .Arg<ffi::AnyBuffer>()        // depths [N] (sort key)
-                                  .Arg<ffi::Buffer<ffi::S32>>()  // tile rects [N, 4]
-                                  .Attr<int64_t>("width")
-                                  .Attr<int64_t>("height")
-                                  .Ret<ffi::AnyBuffer>()         // out [H, W, F]
-                                  .Ret<ffi::AnyBuffer>()         // final transmittance [H, W]
-                                  .Ret<ffi::Buffer<ffi::S32>>()  // last contributor + 1 [H, W]
-                                  .Ret<ffi::Buffer<ffi::S32>>()  // pixels touched [N]
-                                  .Ret<ffi::Buffer<ffi::S32>>()  // depth order [N] (-1 padded)
-);
+                              UDGS_RASTERIZE_FORWARD_SIGNATURE(ffi::Ffi::Bind()));
 
 XLA_FFI_DEFINE_HANDLER_SYMBOL(UdgsRasterizeBackwardCpu, udgs::BackwardImpl,
-                              ffi::Ffi::Bind()
-                                  .Arg<ffi::AnyBuffer>()        // means2d
-                                  .Arg<ffi::AnyBuffer>()        // conics
-                                  .Arg<ffi::AnyBuffer>()        // opacities
-                                  .Arg<ffi::AnyBuffer>()        // features
-                                  .Arg<ffi::AnyBuffer>()        // depths
-                                  .Arg<ffi::Buffer<ffi::S32>>()  // rects
-                                  .Arg<ffi::Buffer<ffi::S32>>()  // order (forward residual)
-                                  .Arg<ffi::AnyBuffer>()        // final transmittance
-                                  .Arg<ffi::Buffer<ffi::S32>>()  // last contributor
-                                  .Arg<ffi::AnyBuffer>()        // d loss / d out [H, W, F]
-                                  .Arg<ffi::AnyBuffer>()        // d loss / d alpha [H, W]
-                                  .Attr<int64_t>("width")
-                                  .Attr<int64_t>("height")
-                                  .Ret<ffi::AnyBuffer>()  // d means2d
-                                  .Ret<ffi::AnyBuffer>()  // d conics
-                                  .Ret<ffi::AnyBuffer>()  // d opacities
-                                  .Ret<ffi::AnyBuffer>()  // d features
-);
+                              UDGS_RASTERIZE_BACKWARD_SIGNATURE(ffi::Ffi::Bind()));

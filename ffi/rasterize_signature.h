@@ -1,0 +1,40 @@
+// The FFI signatures of the rasterizer, shared by the CPU and CUDA handlers: both are
+// registered under the same target names, so their argument, attribute and result lists
+// must be identical. A platform prepends its context (stream, scratch) to `binding`.
+#pragma once
+
+#include "xla/ffi/api/ffi.h"
+
+#define UDGS_RASTERIZE_FORWARD_SIGNATURE(binding)                                   \
+  binding.Arg<xla::ffi::AnyBuffer>()         /* means2d [N, 2] */                  \
+      .Arg<xla::ffi::AnyBuffer>()            /* conics [N, 3] */                   \
+      .Arg<xla::ffi::AnyBuffer>()            /* opacities [N] */                   \
+      .Arg<xla::ffi::AnyBuffer>()            /* features [N, F] */                 \
+      .Arg<xla::ffi::AnyBuffer>()            /* depths [N] (sort key) */           \
+      .Arg<xla::ffi::Buffer<xla::ffi::S32>>() /* tile rects [N, 4] */              \
+      .Attr<int64_t>("width")                                                       \
+      .Attr<int64_t>("height")                                                      \
+      .Ret<xla::ffi::AnyBuffer>()            /* out [H, W, F] */                   \
+      .Ret<xla::ffi::AnyBuffer>()            /* final transmittance [H, W] */      \
+      .Ret<xla::ffi::Buffer<xla::ffi::S32>>() /* last contributor + 1 [H, W] */    \
+      .Ret<xla::ffi::Buffer<xla::ffi::S32>>() /* pixels touched [N] */             \
+      .Ret<xla::ffi::Buffer<xla::ffi::S32>>() /* depth order [N] (-1 padded) */
+
+#define UDGS_RASTERIZE_BACKWARD_SIGNATURE(binding)                                  \
+  binding.Arg<xla::ffi::AnyBuffer>()         /* means2d */                         \
+      .Arg<xla::ffi::AnyBuffer>()            /* conics */                          \
+      .Arg<xla::ffi::AnyBuffer>()            /* opacities */                       \
+      .Arg<xla::ffi::AnyBuffer>()            /* features */                        \
+      .Arg<xla::ffi::AnyBuffer>()            /* depths */                          \
+      .Arg<xla::ffi::Buffer<xla::ffi::S32>>() /* rects */                          \
+      .Arg<xla::ffi::Buffer<xla::ffi::S32>>() /* order (forward residual) */       \
+      .Arg<xla::ffi::AnyBuffer>()            /* final transmittance */             \
+      .Arg<xla::ffi::Buffer<xla::ffi::S32>>() /* last contributor */               \
+      .Arg<xla::ffi::AnyBuffer>()            /* d loss / d out [H, W, F] */        \
+      .Arg<xla::ffi::AnyBuffer>()            /* d loss / d alpha [H, W] */         \
+      .Attr<int64_t>("width")                                                       \
+      .Attr<int64_t>("height")                                                      \
+      .Ret<xla::ffi::AnyBuffer>()            /* d means2d */                       \
+      .Ret<xla::ffi::AnyBuffer>()            /* d conics */                        \
+      .Ret<xla::ffi::AnyBuffer>()            /* d opacities */                     \
+      .Ret<xla::ffi::AnyBuffer>()            /* d features */
