@@ -304,10 +304,7 @@ def test_nan_inputs_do_not_crash():
     out = render_j(*scene, CAM, jnp.eye(4))
     np.testing.assert_array_equal(np.asarray(out.radii[:3]), 0)
     assert np.all(np.isfinite(np.asarray(out.color)))
-    clean = [a.copy() for a in scene]
-    for a in clean[:2]:
-        a[:3] = 0.1  # irrelevant: culled either way; compare the live ones to the reference
-    ref = reference_j(*scene, CAM, jnp.eye(4))
+    ref = reference_j(*scene, CAM, jnp.eye(4))  # the reference culls the same three
     np.testing.assert_allclose(np.asarray(out.color), np.asarray(ref.color), atol=2e-5)
 
     scene[3][5] = np.nan  # colour of a live Gaussian
