@@ -67,7 +67,7 @@ def synthetic_frames(n: int = 8, seed: int = 0):
 
 FAST = dict(progress=False, init_pose="gt", depth_filter=False, lambda_color=0.3, track_iters=60, track_min_iters=10,
             track_lr_trans=0.003, track_lr_rot=0.003, init_iters=150, map_iters_kf=15, map_iters_frame=1,
-            capacity=8192, kf_max_interval=3, insert_stride=2, insert_dense_stride=1)
+            capacity=8192, kf_max_interval=3, insert_cell_max=2, insert_cell_min=1)
 
 
 @pytest.fixture(scope="module")
@@ -192,48 +192,6 @@ def test_window_update():
     centres2 = {0: np.array([0.0, 0, 0]), 1: np.array([0.01, 0, 0]), 2: np.array([1.0, 0, 0]), 3: np.array([1.1, 0, 0])}
     win2, removed2 = KF.update_window([2, 1, 0], 3, vis2, centres2, size=3)
     assert removed2 == [0] or removed2 == [1]
-
-
-def test_seed_points_backproject():
-    cam = Camera(50.0, 52.0, 31.0, 23.0, 64, 48)
-    rng = np.random.default_rng(0)
-    depth = rng.uniform(1.0, 3.0, (48, 64)).astype(np.float32)
-    rgb = rng.uniform(0, 1, (48, 64, 3)).astype(np.float32)
-    T_cw = np.asarray(se3_exp(jnp.array([0.1, -0.2, 0.3, 0.05, 0.1, -0.02])), np.float64)
-    valid = np.ones((48, 64), bool)
-    valid[:, :10] = False
-    new = G.seed_points(rgb, depth, valid, cam, T_cw, stride=4, dense_stride=0)
-    assert len(new["means"]) == 14 * 12  # columns 10, 14, ..., 62 and 12 rows of the grid (offset 2)
-    xc = new["means"] @ T_cw[:3, :3].T + T_cw[:3, 3]
-    u = cam.fx * xc[:, 0] / xc[:, 2] + cam.cx
-    v = cam.fy * xc[:, 1] / xc[:, 2] + cam.cy
-    ui, vi = np.round(u).astype(int), np.round(v).astype(int)
-    np.testing.assert_allclose(u, ui, atol=1e-3)
-    np.testing.assert_allclose(xc[:, 2], depth[vi, ui], rtol=1e-5)
-    assert np.all((ui % 4) == 2) and np.all(ui >= 10)
-    np.testing.assert_allclose(new["colors"], rgb[vi, ui])
-    s = np.exp(new["log_scales"][:, 0])
-    np.testing.assert_allclose(s, 0.5 * 4 * xc[:, 2] / 51.0, rtol=1e-4)
-    np.testing.assert_allclose(1 / (1 + np.exp(-new["opacity_logits"])), 0.5)
-    # adaptive density: a high-gradient region gets the finer grid
-    rgb2 = np.full((48, 64, 3), 0.5, np.float32)
-    rgb2[:, 32:] = rng.uniform(0, 1, (48, 32, 3))
-    dense = G.seed_points(rgb2, depth, np.ones_like(valid), cam, np.eye(4), stride=4, dense_stride=2, grad_quantile=0.5)
-    xs = dense["means"][:, 0] / dense["means"][:, 2] * cam.fx + cam.cx
-    assert (xs > 33).sum() > 2 * (xs < 30).sum()
-    # need mask: nothing where the map already explains the frame
-    none = G.seed_points(rgb, depth, valid, cam, T_cw, need=np.zeros_like(valid))
-    assert len(none["means"]) == 0
-
-
-def test_insertion_mask():
-    d = np.full((4, 4), 2.0, np.float32)
-    alpha = np.ones((4, 4), np.float32)
-    alpha[0, 0] = 0.1
-    dr = d.copy()
-    dr[1, 1] = 3.0  # depth error
-    m = G.insertion_mask(d, np.ones((4, 4), bool), alpha, dr * alpha, 0.5, 0.1)
-    assert m[0, 0] and m[1, 1] and m.sum() == 2
 
 
 def _map_with(n, **kw):

@@ -20,7 +20,7 @@ def _seq(shared_dir, **kw):
 def test_fr1_xyz_short(shared_dir):
     seq = _seq(shared_dir, scale=0.25, max_frames=6)
     cfg = SlamConfig(progress=False, init_pose="gt", track_iters=30, init_iters=40, map_iters_kf=10, map_iters_frame=1,
-                     insert_stride=2, insert_dense_stride=1, capacity=8192)
+                     insert_cell_max=2, insert_cell_min=1, capacity=8192)
     res = run(seq, cfg)
     gt = np.stack([seq.gt_pose(i) for i in range(len(seq))])
     err = np.linalg.norm(res.poses_c2w[:, :3, 3] - gt[:, :3, 3], axis=1)

@@ -89,20 +89,24 @@ map_coverage_weight: 0.5
 capacity: 16384
 # Initial keyframe-buffer capacity; doubled when full.
 kf_capacity: 32
-# Grid spacing in pixels of new Gaussians in low-gradient regions.
-insert_stride: 4
-# Grid spacing in pixels where the image gradient is high (adaptive density).
-insert_dense_stride: 2
-# Pixels above this quantile of the gradient magnitude count as high-gradient.
-insert_grad_quantile: 0.9
+# Largest seeding cell in pixels (quadtree seeding, udgs_jax/seeding.py: one Gaussian per cell).
+insert_cell_max: 4
+# Smallest seeding cell in pixels.
+insert_cell_min: 1
+# Split a seeding cell whose colour standard deviation exceeds this.
+insert_color_tol: 0.03
+# Split a seeding cell whose depth range exceeds this fraction of its median.
+insert_depth_tol: 0.05
+# Seed pixels without valid depth too, at the depth of their farthest valid neighbour.
+insert_fill_holes: true
 # Insert where rendered opacity is below this ...
 insert_alpha: 0.5
 # ... or where |D/alpha - D_obs| exceeds this fraction of D_obs.
 insert_depth_err: 0.1
-# Opacity of new Gaussians (paper: 0.5).
-init_opacity: 0.5
-# Initial isotropic scale = this * grid spacing * depth / focal.
-init_scale_mult: 0.5
+# Opacity of new Gaussians (paper: 0.5; opaque seeds render right away).
+init_opacity: 0.95
+# Initial isotropic scale = this * cell size * depth / focal.
+init_scale_mult: 0.6
 # Gaussians observed in fewer than this many later frames are pruned (paper: 3) ...
 prune_min_obs: 3
 # ... once this many frames have passed since they were created.

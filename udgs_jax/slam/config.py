@@ -69,13 +69,17 @@ DOCS: dict[str, str] = {
     # -- Gaussians ----------------------------------------------------------------------
     "capacity": "Initial Gaussian capacity (static shapes); doubled (with one re-jit) when full.",
     "kf_capacity": "Initial keyframe-buffer capacity; doubled when full.",
-    "insert_stride": "Grid spacing in pixels of new Gaussians in low-gradient regions.",
-    "insert_dense_stride": "Grid spacing in pixels where the image gradient is high (adaptive density).",
-    "insert_grad_quantile": "Pixels above this quantile of the gradient magnitude count as high-gradient.",
+    "insert_cell_max": "Largest seeding cell in pixels: new Gaussians come from a quadtree of cells "
+    "(udgs_jax/seeding.py), one Gaussian per cell.",
+    "insert_cell_min": "Smallest seeding cell in pixels (insert_cell_max / insert_cell_min a power of two).",
+    "insert_color_tol": "A seeding cell whose colour standard deviation exceeds this is split in four.",
+    "insert_depth_tol": "A seeding cell whose depth range exceeds this fraction of its median is split in four.",
+    "insert_fill_holes": "Seed pixels without valid depth too, at the depth of their farthest valid neighbour "
+    "(far walls beyond the sensor's range, shadows beside silhouettes).",
     "insert_alpha": "Insert where rendered opacity is below this ...",
     "insert_depth_err": "... or where |D/alpha - D_obs| exceeds this fraction of D_obs.",
-    "init_opacity": "Opacity of new Gaussians (paper: 0.5).",
-    "init_scale_mult": "Initial isotropic scale = this * grid spacing * depth / focal.",
+    "init_opacity": "Opacity of new Gaussians (paper: 0.5; opaque seeds render right away).",
+    "init_scale_mult": "Initial isotropic scale = this * cell size * depth / focal.",
     "prune_min_obs": "Gaussians observed in fewer than this many later frames are pruned (paper: 3) ...",
     "prune_age": "... once this many frames have passed since they were created.",
     "prune_opacity": "Prune Gaussians whose opacity falls below this (transparent).",
@@ -137,13 +141,15 @@ class SlamConfig:
 
     capacity: int = 16384
     kf_capacity: int = 32
-    insert_stride: int = 4
-    insert_dense_stride: int = 2
-    insert_grad_quantile: float = 0.9
+    insert_cell_max: int = 4
+    insert_cell_min: int = 1
+    insert_color_tol: float = 0.03
+    insert_depth_tol: float = 0.05
+    insert_fill_holes: bool = True
     insert_alpha: float = 0.5
     insert_depth_err: float = 0.1
-    init_opacity: float = 0.5
-    init_scale_mult: float = 0.5
+    init_opacity: float = 0.95
+    init_scale_mult: float = 0.6
     prune_min_obs: int = 3
     prune_age: int = 6
     prune_opacity: float = 0.05

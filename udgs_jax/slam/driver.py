@@ -20,6 +20,7 @@ import numpy as np
 from udgs_jax import gaussians as G
 from udgs_jax.data.tum import DataError, Frame
 from udgs_jax.geometry import Camera
+from udgs_jax.seeding import insertion_mask, seed_gaussians
 from udgs_jax.slam import keyframes as KF
 from udgs_jax.slam.config import SlamConfig
 from udgs_jax.slam.mapping import map_step, refine_step
@@ -170,10 +171,11 @@ class _Mapper:
         # insertion where the map does not explain the frame
         depth_np = np.asarray(depth)
         dvalid = np.asarray(fd.depth_valid)
-        new = G.seed_points(
-            np.asarray(fd.rgb), depth_np, dvalid, cam, T_cw, stride=cfg.insert_stride,
-            dense_stride=cfg.insert_dense_stride, grad_quantile=cfg.insert_grad_quantile, need=need,
-            scale_mult=cfg.init_scale_mult, opacity=cfg.init_opacity,
+        new = seed_gaussians(
+            np.asarray(fd.rgb), depth_np, dvalid, cam, T_cw, need=need, rgb_valid=np.asarray(fd.rgb_valid),
+            cell_max=cfg.insert_cell_max, cell_min=cfg.insert_cell_min, color_tol=cfg.insert_color_tol,
+            depth_tol=cfg.insert_depth_tol, scale_mult=cfg.init_scale_mult, opacity=cfg.init_opacity,
+            fill_holes=cfg.insert_fill_holes,
         )
         old_cap = state.gmap.capacity
         gmap, slots, grown = G.insert(state.gmap, new, slot, frame_idx)
@@ -306,8 +308,8 @@ def run(
                 kf = kf and has_depth  # a frame without depth cannot seed Gaussians
                 info_d.update(keyframe=kf, **kinfo)
                 if kf:
-                    need = G.insertion_mask(info.depth, np.asarray(fd.depth_valid), info.alpha, info.depth_render,
-                                            cfg.insert_alpha, cfg.insert_depth_err)
+                    need = insertion_mask(info.depth, np.asarray(fd.depth_valid), info.alpha, info.depth_render,
+                                          cfg.insert_alpha, cfg.insert_depth_err, np.asarray(fd.rgb_valid))
                     state, n_new = mapper.add_keyframe(state, fd, jnp.asarray(info.depth), i, pose_cw, info.visible, need)
                     info_d["new"] = n_new
                     last_kf_frame = i
