@@ -175,17 +175,23 @@ def test_ssim_mask_selects_region():
     assert float(ssim(b, a)) < 0.8
 
 
-def test_lpips_unavailable_without_weights(monkeypatch, tmp_path):
-    monkeypatch.setenv("UDGS_ALEXNET_WEIGHTS", str(tmp_path / "absent.pth"))
+@pytest.fixture
+def no_lpips_weights(monkeypatch, tmp_path):
+    """An empty weights cache, no $UDGS_LPIPS_WEIGHTS and no download allowed."""
+    monkeypatch.setenv("UDGS_CACHE", str(tmp_path))
+    monkeypatch.delenv("UDGS_LPIPS_WEIGHTS", raising=False)
+    monkeypatch.setenv("UDGS_LPIPS_DOWNLOAD", "0")
+
+
+def test_lpips_unavailable_without_weights(no_lpips_weights):
     m = Lpips()
-    assert not m.available and "unavailable" in m.reason
+    assert not m.available and "unavailable" in m.reason and "UDGS_LPIPS_DOWNLOAD" in m.reason
     assert m(np.zeros((32, 32, 3)), np.zeros((32, 32, 3))) is None
 
 
-def test_lpips_plumbing_random_weights():
-    pytest.importorskip("torch", reason="torch not installed")
+def test_lpips_plumbing_random_weights(no_lpips_weights):
     m = Lpips(allow_random_weights=True, seed=0)
-    assert m.available and m.random_weights
+    assert m.available and m.random_weights and "random weights" in m.reason
     rng = np.random.default_rng(9)
     a = rng.random((64, 64, 3)).astype(np.float32)
     b = np.clip(a + 0.3 * rng.standard_normal(a.shape), 0, 1).astype(np.float32)
