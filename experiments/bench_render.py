@@ -1,4 +1,4 @@
-"""Render benchmark: forward and forward+backward milliseconds of ``udgs_jax.render``.
+"""Render benchmark: forward, forward+backward and pose-jacfwd milliseconds of ``udgs_jax.render``.
 
     python -m experiments.bench_render [--quick] [--out experiments/results/bench_render.md]
 
@@ -72,6 +72,17 @@ def make_fns(cam: Camera, renderer=render):
     return jax.jit(fwd), jax.jit(jax.grad(loss, argnums=tuple(range(6))))
 
 
+def make_jvp_fn(cam: Camera):
+    """Forward mode w.r.t. the pose: ``jacfwd`` over the 6-vector tangent, i.e. the primal
+    images and 6 tangent images from one forward and one 6-tangent JVP kernel call (what a
+    Gauss-Newton tracking step needs)."""
+    def fwd(means, scales, quats, colors, opac, tau):
+        out = render(means, scales, quats, colors, opac, cam, retract(tau, jnp.eye(4)))
+        return out.color, out.depth, out.alpha
+
+    return jax.jit(jax.jacfwd(fwd, argnums=5))
+
+
 def bench_ours(cam: Camera, n: int, repeats: int) -> dict:
     scene = make_scene(n, cam)
     tau = jnp.zeros(6, jnp.float32)
@@ -82,6 +93,7 @@ def bench_ours(cam: Camera, n: int, repeats: int) -> dict:
     return {
         "fwd_ms": _time(fwd, (*scene, tau), repeats),
         "fwdbwd_ms": _time(grad, (*scene, tau, target), repeats),
+        "jvp6_ms": _time(make_jvp_fn(cam), (*scene, tau), repeats),
         "coverage": float(jnp.mean(out[2])),
         "visible": int(jnp.sum(info.visible)),
         "mean_radius": float(jnp.mean(info.radii[info.radii > 0])),
@@ -184,7 +196,8 @@ def main(argv=None) -> None:
         for n in counts:
             r = bench_ours(cam, n, repeats)
             rows.append((w, h, n, r))
-            print(f"{w}x{h} N={n:>7}: forward {r['fwd_ms']:7.1f} ms  forward+backward {r['fwdbwd_ms']:7.1f} ms "
+            print(f"{w}x{h} N={n:>7}: forward {r['fwd_ms']:7.1f} ms  forward+backward {r['fwdbwd_ms']:7.1f} ms  "
+                  f"pose jacfwd {r['jvp6_ms']:7.1f} ms "
                   f"(coverage {r['coverage']:.2f}, mean radius {r['mean_radius']:.1f} px)", flush=True)
 
     lines = [
@@ -196,14 +209,17 @@ def main(argv=None) -> None:
         "",
         "Scene: N Gaussians spread over the view at 1.5-4 m, sigma 1-2.5 px, opacity 0.3-0.9, float32.",
         "Forward+backward = `grad` of an L1 colour + depth loss w.r.t. means, scales, quats, colours,",
-        "opacities and the pose tangent. Median of repeated calls after warm-up (compile excluded).",
+        "opacities and the pose tangent. Pose jacfwd = `jacfwd` of colour, depth and alpha w.r.t. the",
+        "6-vector pose tangent (forward kernel + one 6-tangent JVP kernel call).",
+        "Median of repeated calls after warm-up (compile excluded).",
         "",
-        "| resolution | N | forward ms | forward+backward ms | coverage | visible | mean radius px |",
-        "|---|---|---|---|---|---|---|",
+        "| resolution | N | forward ms | forward+backward ms | pose jacfwd (6 tangents) ms | coverage | visible "
+        "| mean radius px |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for w, h, n, r in rows:
-        lines.append(f"| {w}x{h} | {n} | {r['fwd_ms']:.1f} | {r['fwdbwd_ms']:.1f} | {r['coverage']:.2f} | "
-                     f"{r['visible']} | {r['mean_radius']:.1f} |")
+        lines.append(f"| {w}x{h} | {n} | {r['fwd_ms']:.1f} | {r['fwdbwd_ms']:.1f} | {r['jvp6_ms']:.1f} | "
+                     f"{r['coverage']:.2f} | {r['visible']} | {r['mean_radius']:.1f} |")
 
     if not args.no_compare:
         cam = Camera(535.4 / 8, 539.2 / 8, 320.1 / 8, 247.6 / 8, 80, 60)

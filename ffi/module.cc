@@ -1,6 +1,6 @@
 // Python extension that hands the FFI handlers to JAX as PyCapsules.
 //
-// udgs_jax/splatting/_ffi.py imports this module once and registers each capsule with
+// udgs_jax/splatting/rasterize.py imports this module once and registers each capsule with
 // jax.ffi.register_ffi_target; nothing else in the package touches the compiled code.
 #include <Python.h>
 
@@ -8,6 +8,7 @@
 
 extern "C" XLA_FFI_Error* UdgsRasterizeForwardCpu(XLA_FFI_CallFrame* frame);
 extern "C" XLA_FFI_Error* UdgsRasterizeBackwardCpu(XLA_FFI_CallFrame* frame);
+extern "C" XLA_FFI_Error* UdgsRasterizeJvpCpu(XLA_FFI_CallFrame* frame);
 extern "C" int udgs_rasterizer_abi_version();
 
 namespace {
@@ -17,12 +18,23 @@ PyObject* Capsule(void* fn) { return PyCapsule_New(fn, nullptr, nullptr); }
 PyObject* Registrations(PyObject*, PyObject*) {
   PyObject* d = PyDict_New();
   if (!d) return nullptr;
-  PyObject* fwd = Capsule(reinterpret_cast<void*>(&UdgsRasterizeForwardCpu));
-  PyObject* bwd = Capsule(reinterpret_cast<void*>(&UdgsRasterizeBackwardCpu));
-  PyDict_SetItemString(d, "udgs_rasterize_fwd", fwd);
-  PyDict_SetItemString(d, "udgs_rasterize_bwd", bwd);
-  Py_XDECREF(fwd);
-  Py_XDECREF(bwd);
+  const struct {
+    const char* name;
+    void* fn;
+  } targets[] = {
+      {"udgs_rasterize_fwd", reinterpret_cast<void*>(&UdgsRasterizeForwardCpu)},
+      {"udgs_rasterize_bwd", reinterpret_cast<void*>(&UdgsRasterizeBackwardCpu)},
+      {"udgs_rasterize_jvp", reinterpret_cast<void*>(&UdgsRasterizeJvpCpu)},
+  };
+  for (const auto& t : targets) {
+    PyObject* cap = Capsule(t.fn);
+    if (!cap || PyDict_SetItemString(d, t.name, cap) < 0) {
+      Py_XDECREF(cap);
+      Py_DECREF(d);
+      return nullptr;
+    }
+    Py_DECREF(cap);
+  }
   return d;
 }
 

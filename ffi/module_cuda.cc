@@ -11,6 +11,7 @@
 
 extern "C" XLA_FFI_Error* UdgsRasterizeForwardCuda(XLA_FFI_CallFrame* frame);
 extern "C" XLA_FFI_Error* UdgsRasterizeBackwardCuda(XLA_FFI_CallFrame* frame);
+extern "C" XLA_FFI_Error* UdgsRasterizeJvpCuda(XLA_FFI_CallFrame* frame);
 extern "C" int udgs_rasterizer_cuda_abi_version();
 
 namespace {
@@ -20,17 +21,23 @@ PyObject* Capsule(void* fn) { return PyCapsule_New(fn, nullptr, nullptr); }
 PyObject* Registrations(PyObject*, PyObject*) {
   PyObject* d = PyDict_New();
   if (!d) return nullptr;
-  PyObject* fwd = Capsule(reinterpret_cast<void*>(&UdgsRasterizeForwardCuda));
-  PyObject* bwd = Capsule(reinterpret_cast<void*>(&UdgsRasterizeBackwardCuda));
-  if (!fwd || !bwd || PyDict_SetItemString(d, "udgs_rasterize_fwd", fwd) < 0 ||
-      PyDict_SetItemString(d, "udgs_rasterize_bwd", bwd) < 0) {
-    Py_XDECREF(fwd);
-    Py_XDECREF(bwd);
-    Py_DECREF(d);
-    return nullptr;
+  const struct {
+    const char* name;
+    void* fn;
+  } targets[] = {
+      {"udgs_rasterize_fwd", reinterpret_cast<void*>(&UdgsRasterizeForwardCuda)},
+      {"udgs_rasterize_bwd", reinterpret_cast<void*>(&UdgsRasterizeBackwardCuda)},
+      {"udgs_rasterize_jvp", reinterpret_cast<void*>(&UdgsRasterizeJvpCuda)},
+  };
+  for (const auto& t : targets) {
+    PyObject* cap = Capsule(t.fn);
+    if (!cap || PyDict_SetItemString(d, t.name, cap) < 0) {
+      Py_XDECREF(cap);
+      Py_DECREF(d);
+      return nullptr;
+    }
+    Py_DECREF(cap);
   }
-  Py_DECREF(fwd);
-  Py_DECREF(bwd);
   return d;
 }
 

@@ -3,8 +3,10 @@
 // Only the 2D stage lives here: projection (means, EWA covariances, culling, tile
 // rectangles) is done in JAX so that autodiff carries it to the means, scales, rotations
 // and the camera pose. This file blends the projected Gaussians front to back per 16x16
-// tile (forward) and walks the same lists back to front for the hand-written backward
-// pass (gradients w.r.t. 2D means, conics, opacities and per-Gaussian features).
+// tile (forward), walks the same lists back to front for the hand-written backward pass
+// (gradients w.r.t. 2D means, conics, opacities and per-Gaussian features), and pushes K
+// tangent directions of those inputs through the front-to-back compositing in one pass
+// (forward mode, the JVP; udgs_jax transposes it with the backward).
 //
 // Conventions (those of 3DGS; see udgs_jax/splatting/reference.py for the same maths in
 // plain JAX, which the tests compare this kernel against):
@@ -25,7 +27,7 @@
 //
 // The number of tile intersections is data dependent; the CPU allocates it freely inside
 // the handler. The forward pass returns the depth order of the Gaussians as a residual so
-// that the backward pass rebuilds the tile lists in O(intersections) without sorting.
+// that the backward and JVP passes rebuild the tile lists in O(intersections) without sorting.
 
 #include <algorithm>
 #include <atomic>
@@ -51,7 +53,7 @@ constexpr int kTile = 16;
 constexpr int kTilePixels = kTile * kTile;
 
 // Bumped whenever the FFI signature changes; checked from Python to catch stale builds.
-extern "C" int udgs_rasterizer_abi_version() { return 3; }
+extern "C" int udgs_rasterizer_abi_version() { return 4; }
 
 int NumThreads() {
   if (const char* env = std::getenv("UDGS_NUM_THREADS")) {
@@ -573,6 +575,172 @@ void Backward(int64_t n, int64_t F_, int W, int H, const T* means2d, const T* co
 }
 
 // ---------------------------------------------------------------------------------------
+// Forward mode (JVP)
+//
+// K tangent directions of (means2d, conics, opacities, features) pushed through the
+// compositing in one front-to-back pass. With w_i = alpha_i T_i and T_{i+1} = T_i (1 - alpha_i):
+//   d power   = -0.5 (da dx^2 + dc dy^2) - db dx dy + (a dx + b dy) dmx + (b dx + c dy) dmy
+//   d alpha   = do G + o G d power                (0 where the 0.99 clamp is active)
+//   d out    += df_i w_i + f_i (d alpha_i T_i + alpha_i dT_i)
+//   dT_{i+1}  = dT_i (1 - alpha_i) - T_i d alpha_i,     d alpha_final = -dT_final
+// The thresholds (1/255, the 1e-4 stop) are piecewise constant, so the set of contributions
+// is the forward's: Gaussian kk of a tile's list is blended into pixel p iff kk < last[p]
+// and alpha >= 1/255 (the stop index is past last[p], see the backward). Unlike the forward,
+// pixels of a row are independent here (no `done` to test), so the per-tangent updates run
+// as vectorisable loops over the row with selects: a NaN of an unused pixel never leaks.
+
+template <typename T, int kF>
+void Jvp(int64_t n, int64_t F_, int64_t K, int W, int H, const T* means2d, const T* conics, const T* opac,
+         const T* feats, const int32_t* rects, const int32_t* order, const int32_t* last, const T* t_means2d,
+         const T* t_conics, const T* t_opac, const T* t_feats, T* d_out, T* d_alpha) {
+  const int64_t F = kF > 0 ? kF : F_;
+  if (K == 0) return;
+  const int tiles_x = (W + kTile - 1) / kTile, tiles_y = (H + kTile - 1) / kTile;
+  TileLists lists = BuildTileLists(order, n, rects, tiles_x, tiles_y);
+  const std::vector<Splat<T>> splats = PrepareSplats(n, means2d, conics, opac, order, W, H);
+
+  // Per Gaussian and tangent, d power as a polynomial in (dx, dy):
+  //   d power = A dx^2 + B dy^2 + C dx dy + D dx + E dy,
+  // then d opacity and d features: S = 6 + F numbers, contiguous per Gaussian so that the
+  // tile loop reads one block.
+  const int64_t S = 6 + F;
+  std::vector<T> coef(static_cast<size_t>(n * K * S));
+  const int64_t chunk = 4096;
+  ParallelFor((n + chunk - 1) / chunk, NumThreads(), [&](int, int64_t c) {
+    for (int64_t i = c * chunk; i < std::min(n, (c + 1) * chunk); ++i) {
+      const int32_t g = order[i];
+      if (g < 0) continue;
+      const T a = conics[3 * g], b = conics[3 * g + 1], cc = conics[3 * g + 2];
+      for (int64_t k = 0; k < K; ++k) {
+        const int64_t kg = k * n + g;
+        const T dmx = t_means2d[2 * kg], dmy = t_means2d[2 * kg + 1];
+        T* q = coef.data() + (static_cast<int64_t>(g) * K + k) * S;
+        q[0] = T(-0.5) * t_conics[3 * kg];
+        q[1] = T(-0.5) * t_conics[3 * kg + 2];
+        q[2] = -t_conics[3 * kg + 1];
+        q[3] = a * dmx + b * dmy;
+        q[4] = b * dmx + cc * dmy;
+        q[5] = t_opac[kg];
+        for (int64_t j = 0; j < F; ++j) q[6 + j] = t_feats[kg * F + j];
+      }
+    }
+  });
+
+  const int64_t tiles = static_cast<int64_t>(tiles_x) * tiles_y;
+  const int workers = static_cast<int>(std::max<int64_t>(1, std::min<int64_t>(NumThreads(), tiles)));
+  // Per-worker tile state, tangent-major so that a row of pixels is contiguous:
+  // dT[k][p] and dacc[k][j][p].
+  std::vector<std::vector<T>> state(workers);
+  ParallelFor(tiles, workers, [&](int wk, int64_t tile) {
+    std::vector<T>& st = state[wk];
+    st.assign(static_cast<size_t>(K * (F + 1) * kTilePixels), T(0));
+    T* dT = st.data();
+    T* dacc = st.data() + K * kTilePixels;
+    const int tx = static_cast<int>(tile % tiles_x), ty = static_cast<int>(tile / tiles_x);
+    const int x0 = tx * kTile, y0 = ty * kTile;
+    const int x1 = std::min(x0 + kTile, W) - 1, y1 = std::min(y0 + kTile, H) - 1;
+    T trans[kTilePixels];
+    int32_t last_k[kTilePixels];
+    std::fill(trans, trans + kTilePixels, T(1));
+    std::fill(last_k, last_k + kTilePixels, 0);
+    int32_t max_last = 0;
+    for (int py = y0; py <= y1; ++py)
+      for (int px = x0; px <= x1; ++px) {
+        const int p = (py - y0) * kTile + (px - x0);
+        last_k[p] = last[static_cast<int64_t>(py) * W + px];
+        max_last = std::max(max_last, last_k[p]);
+      }
+    const int64_t begin = lists.offsets[tile];
+    for (int32_t kk = 0; kk < max_last; ++kk) {
+      const int32_t g = lists.ids[begin + kk];
+      const Splat<T> s = ClipToTile(splats[g], x0, y0, x1, y1);
+      if (!s.live) continue;
+      const T* f = feats + g * F;
+      const T* cg = coef.data() + static_cast<int64_t>(g) * K * S;
+      for (int py = s.py0; py <= s.py1; ++py) {
+        int lo, hi;
+        if (!s.RowSpan(py, &lo, &hi)) continue;
+        const int len = hi - lo + 1;
+        const int row = (py - y0) * kTile + (lo - x0);
+        const T dy = T(py) - s.my;
+        // The forward's alpha on this row (same arithmetic, so the same thresholds), and
+        // which pixels it was blended into. Pixels it was not blended into get zeros, so
+        // the tangent loops below need no branches; `use` still selects, so that a NaN of
+        // an unused pixel (NaN features) does not leak into it.
+        T r_dx[kTile], r_gm[kTile], r_rm[kTile], r_al[kTile], r_tb[kTile], r_use[kTile];
+        int nuse = 0;
+        for (int i = 0; i < len; ++i) {
+          const T dx = T(lo + i) - s.mx;
+          const T power = T(-0.5) * (s.a * dx * dx + s.c * dy * dy) - s.b * dx * dy;
+          const T gauss = power > T(0) ? T(0) : ExpNonPositive(std::min(power, T(0)));
+          const T raw = s.o * gauss;
+          const T alpha = std::min(T(kMaxAlpha), raw);
+          const bool use = kk < last_k[row + i] && !(alpha < T(kMinAlpha));
+          const bool pass = use && raw <= T(kMaxAlpha);  // the clamp's derivative, as in the backward
+          r_dx[i] = dx;
+          r_gm[i] = pass ? gauss : T(0);
+          r_rm[i] = pass ? raw : T(0);
+          r_al[i] = use ? alpha : T(0);
+          r_tb[i] = use ? trans[row + i] : T(0);
+          r_use[i] = use ? T(1) : T(0);
+          nuse += use;
+        }
+        if (nuse == 0) continue;
+        for (int64_t k = 0; k < K; ++k) {
+          const T* q = cg + k * S;
+          const T A = q[0], Cy = q[2] * dy + q[3], By = (q[1] * dy + q[4]) * dy, dop = q[5];
+          T* __restrict dTk = dT + k * kTilePixels + row;
+          T* __restrict dak = dacc + k * F * kTilePixels + row;
+          if constexpr (kF == 4) {
+            // Spelled out with the features in registers: the loop vectorises over the row.
+            const T q0 = q[6], q1 = q[7], q2 = q[8], q3 = q[9], f0 = f[0], f1 = f[1], f2 = f[2], f3 = f[3];
+            T* __restrict da0 = dak;
+            T* __restrict da1 = dak + kTilePixels;
+            T* __restrict da2 = dak + 2 * kTilePixels;
+            T* __restrict da3 = dak + 3 * kTilePixels;
+            for (int i = 0; i < len; ++i) {
+              const T dx = r_dx[i];
+              const T dal = dop * r_gm[i] + r_rm[i] * ((A * dx + Cy) * dx + By);
+              const T tb = r_tb[i], al = r_al[i], dtb = dTk[i];
+              const T dw = dal * tb + al * dtb;  // d (alpha T)
+              const T w = al * tb;
+              const bool use = r_use[i] != T(0);
+              da0[i] += use ? q0 * w + f0 * dw : T(0);
+              da1[i] += use ? q1 * w + f1 * dw : T(0);
+              da2[i] += use ? q2 * w + f2 * dw : T(0);
+              da3[i] += use ? q3 * w + f3 * dw : T(0);
+              dTk[i] = use ? dtb * (T(1) - al) - tb * dal : dtb;
+            }
+          } else {
+            for (int i = 0; i < len; ++i) {
+              const T dx = r_dx[i];
+              const T dal = dop * r_gm[i] + r_rm[i] * ((A * dx + Cy) * dx + By);
+              const T tb = r_tb[i], al = r_al[i], dtb = dTk[i];
+              const T dw = dal * tb + al * dtb;
+              const T w = al * tb;
+              const bool use = r_use[i] != T(0);
+              for (int64_t j = 0; j < F; ++j) dak[j * kTilePixels + i] += use ? q[6 + j] * w + f[j] * dw : T(0);
+              dTk[i] = use ? dtb * (T(1) - al) - tb * dal : dtb;
+            }
+          }
+        }
+        for (int i = 0; i < len; ++i)
+          if (r_use[i] != T(0)) trans[row + i] = r_tb[i] * (T(1) - r_al[i]);
+      }
+    }
+    const int64_t HW = static_cast<int64_t>(H) * W;
+    for (int64_t k = 0; k < K; ++k)
+      for (int py = y0; py <= y1; ++py)
+        for (int px = x0; px <= x1; ++px) {
+          const int p = (py - y0) * kTile + (px - x0);
+          const int64_t o = k * HW + static_cast<int64_t>(py) * W + px;
+          d_alpha[o] = -dT[k * kTilePixels + p];
+          for (int64_t j = 0; j < F; ++j) d_out[o * F + j] = dacc[(k * F + j) * kTilePixels + p];
+        }
+  });
+}
+
+// ---------------------------------------------------------------------------------------
 // FFI handlers
 
 template <typename T, typename... Args>
@@ -585,6 +753,12 @@ template <typename T, typename... Args>
 void BackwardDispatch(int64_t n, int64_t F, Args... args) {
   if (F == 4) Backward<T, 4>(n, F, args...);
   else Backward<T, 0>(n, F, args...);
+}
+
+template <typename T, typename... Args>
+void JvpDispatch(int64_t n, int64_t F, Args... args) {
+  if (F == 4) Jvp<T, 4>(n, F, args...);
+  else Jvp<T, 0>(n, F, args...);
 }
 
 ffi::Error CheckShapes(const ffi::AnyBuffer& means2d, const ffi::AnyBuffer& conics, const ffi::AnyBuffer& opac,
@@ -603,6 +777,38 @@ ffi::Error CheckShapes(const ffi::AnyBuffer& means2d, const ffi::AnyBuffer& coni
   auto dt = means2d.element_type();
   if (dt != ffi::F32 && dt != ffi::F64) return ffi::Error::InvalidArgument("rasterizer supports float32 and float64");
   for (const ffi::AnyBuffer* b : {&conics, &opac, &feats, &depths})
+    if (b->element_type() != dt) return ffi::Error::InvalidArgument("all float inputs must share one dtype");
+  return ffi::Error::Success();
+}
+
+// The JVP's inputs: the primal arrays as for the forward (no depths: `order` is given) and
+// K stacked tangents [K, N, ...] of the four differentiable ones, all of one float dtype.
+ffi::Error CheckJvpShapes(const ffi::AnyBuffer& means2d, const ffi::AnyBuffer& conics, const ffi::AnyBuffer& opac,
+                          const ffi::AnyBuffer& feats, ffi::Buffer<ffi::S32> rects, ffi::Buffer<ffi::S32> order,
+                          const ffi::AnyBuffer& t_means2d, const ffi::AnyBuffer& t_conics,
+                          const ffi::AnyBuffer& t_opac, const ffi::AnyBuffer& t_feats, int64_t* n, int64_t* F,
+                          int64_t* K) {
+  auto md = means2d.dimensions();
+  auto fd = feats.dimensions();
+  auto td = t_means2d.dimensions();
+  if (md.size() != 2 || md[1] != 2) return ffi::Error::InvalidArgument("means2d must be [N, 2]");
+  *n = md[0];
+  if (fd.size() != 2 || fd[0] != *n) return ffi::Error::InvalidArgument("features must be [N, F]");
+  *F = fd[1];
+  if (td.size() != 3 || td[1] != *n || td[2] != 2) return ffi::Error::InvalidArgument("means2d tangents must be [K, N, 2]");
+  *K = td[0];
+  const size_t kn = static_cast<size_t>(*K * *n);
+  if (conics.element_count() != static_cast<size_t>(3 * *n)) return ffi::Error::InvalidArgument("conics must be [N, 3]");
+  if (opac.element_count() != static_cast<size_t>(*n)) return ffi::Error::InvalidArgument("opacities must be [N]");
+  if (rects.element_count() != static_cast<size_t>(4 * *n)) return ffi::Error::InvalidArgument("rects must be [N, 4]");
+  if (order.element_count() != static_cast<size_t>(*n)) return ffi::Error::InvalidArgument("order must be [N]");
+  if (t_conics.element_count() != 3 * kn) return ffi::Error::InvalidArgument("conics tangents must be [K, N, 3]");
+  if (t_opac.element_count() != kn) return ffi::Error::InvalidArgument("opacity tangents must be [K, N]");
+  if (t_feats.element_count() != kn * static_cast<size_t>(*F))
+    return ffi::Error::InvalidArgument("feature tangents must be [K, N, F]");
+  auto dt = means2d.element_type();
+  if (dt != ffi::F32 && dt != ffi::F64) return ffi::Error::InvalidArgument("rasterizer supports float32 and float64");
+  for (const ffi::AnyBuffer* b : {&conics, &opac, &feats, &t_means2d, &t_conics, &t_opac, &t_feats})
     if (b->element_type() != dt) return ffi::Error::InvalidArgument("all float inputs must share one dtype");
   return ffi::Error::Success();
 }
@@ -657,6 +863,37 @@ ffi::Error BackwardImpl(ffi::AnyBuffer means2d, ffi::AnyBuffer conics, ffi::AnyB
   return ffi::Error::Success();
 }
 
+ffi::Error JvpImpl(ffi::AnyBuffer means2d, ffi::AnyBuffer conics, ffi::AnyBuffer opac, ffi::AnyBuffer feats,
+                   ffi::Buffer<ffi::S32> rects, ffi::Buffer<ffi::S32> order, ffi::Buffer<ffi::S32> last,
+                   ffi::AnyBuffer t_means2d, ffi::AnyBuffer t_conics, ffi::AnyBuffer t_opac, ffi::AnyBuffer t_feats,
+                   int64_t width, int64_t height, ffi::Result<ffi::AnyBuffer> d_out,
+                   ffi::Result<ffi::AnyBuffer> d_alpha) {
+  int64_t n, F, K;
+  if (auto e = CheckJvpShapes(means2d, conics, opac, feats, rects, order, t_means2d, t_conics, t_opac, t_feats, &n,
+                              &F, &K);
+      !e.success())
+    return e;
+  if (width <= 0 || height <= 0) return ffi::Error::InvalidArgument("image size must be positive");
+  const int W = static_cast<int>(width), H = static_cast<int>(height);
+  if (last.element_count() != static_cast<size_t>(W) * H) return ffi::Error::InvalidArgument("last must be [H, W]");
+  if (d_out->element_count() != static_cast<size_t>(K * W * H * F) ||
+      d_alpha->element_count() != static_cast<size_t>(K * W * H))
+    return ffi::Error::InvalidArgument("tangent outputs must be [K, H, W, F] and [K, H, W]");
+  if (means2d.element_type() == ffi::F32) {
+    JvpDispatch<float>(n, F, K, W, H, means2d.typed_data<float>(), conics.typed_data<float>(), opac.typed_data<float>(),
+                       feats.typed_data<float>(), rects.typed_data(), order.typed_data(), last.typed_data(),
+                       t_means2d.typed_data<float>(), t_conics.typed_data<float>(), t_opac.typed_data<float>(),
+                       t_feats.typed_data<float>(), d_out->typed_data<float>(), d_alpha->typed_data<float>());
+  } else {
+    JvpDispatch<double>(n, F, K, W, H, means2d.typed_data<double>(), conics.typed_data<double>(),
+                        opac.typed_data<double>(), feats.typed_data<double>(), rects.typed_data(), order.typed_data(),
+                        last.typed_data(), t_means2d.typed_data<double>(), t_conics.typed_data<double>(),
+                        t_opac.typed_data<double>(), t_feats.typed_data<double>(), d_out->typed_data<double>(),
+                        d_alpha->typed_data<double>());
+  }
+  return ffi::Error::Success();
+}
+
 }  // namespace udgs
 
 XLA_FFI_DEFINE_HANDLER_SYMBOL(UdgsRasterizeForwardCpu, udgs::ForwardImpl,
@@ -664,3 +901,5 @@ XLA_FFI_DEFINE_HANDLER_SYMBOL(UdgsRasterizeForwardCpu, udgs::ForwardImpl,
 
 XLA_FFI_DEFINE_HANDLER_SYMBOL(UdgsRasterizeBackwardCpu, udgs::BackwardImpl,
                               UDGS_RASTERIZE_BACKWARD_SIGNATURE(ffi::Ffi::Bind()));
+
+XLA_FFI_DEFINE_HANDLER_SYMBOL(UdgsRasterizeJvpCpu, udgs::JvpImpl, UDGS_RASTERIZE_JVP_SIGNATURE(ffi::Ffi::Bind()));

@@ -40,6 +40,10 @@
 // is summed across the warp with __shfl_down_sync (skipped when no lane of the warp touched
 // the Gaussian) and lane 0 issues the atomicAdds into the zero-initialised outputs.
 //
+// Forward mode (JVP): steps 2-4 from `order`, then one thread per pixel walks its list front
+// to back up to its `last` and carries up to 6 tangent directions in registers (more
+// directions: one launch per 6), writing its own d_out / d_alpha (no atomics).
+//
 // float32 and float64 (atomicAdd on double needs sm_60+; we build for sm_80 / sm_90).
 // Do not build with --use_fast_math: expf / division must stay IEEE so that the thresholds
 // (1/255, 0.99, 1e-4) fall where the CPU kernel puts them.
@@ -66,7 +70,7 @@ constexpr int kBlock = kTile * kTile;
 constexpr unsigned kFullMask = 0xffffffffu;
 
 // Same value as udgs_rasterizer_abi_version() in rasterize_cpu.cc; checked from Python.
-extern "C" int udgs_rasterizer_cuda_abi_version() { return 3; }
+extern "C" int udgs_rasterizer_cuda_abi_version() { return 4; }
 
 constexpr double kMinAlpha = 1.0 / 255.0;
 constexpr double kMaxAlpha = 0.99;
@@ -422,6 +426,135 @@ __global__ void __launch_bounds__(kBlock)
   }
 }
 
+// Forward mode (JVP): the CPU kernel's formulas (see Jvp in rasterize_cpu.cc), one thread per
+// pixel walking its list front to back up to its `last`, with KC tangent directions in
+// registers (dT[KC], dacc[KC][FC]). A staged Gaussian carries KC * (6 + FC) tangent
+// coefficients, so batches are kJvpBatch Gaussians rather than a block's worth (shared
+// memory). Pixels write their own outputs: no atomics.
+constexpr int kJvpBatch = 32;
+constexpr int kJvpTangents = 6;  // KC: a pose's six directions in one launch
+
+template <typename T, int FC, int KC>
+__global__ void __launch_bounds__(kBlock)
+    BlendJvpKernel(const int2* __restrict__ ranges, const int32_t* __restrict__ ids, int W, int H,
+                   const T* __restrict__ means2d, const T* __restrict__ conics, const T* __restrict__ opac,
+                   const T* __restrict__ feats, int64_t n, int64_t F, int foff, int nf, int koff, int nk, bool first,
+                   const int32_t* __restrict__ last, const T* __restrict__ t_means2d,
+                   const T* __restrict__ t_conics, const T* __restrict__ t_opac, const T* __restrict__ t_feats,
+                   T* __restrict__ d_out, T* __restrict__ d_alpha) {
+  constexpr int S = 6 + FC;  // A, B, C, D, E of d power, d opacity, d features
+  __shared__ int32_t s_id[kJvpBatch];
+  __shared__ T s_geo[kJvpBatch * 6];
+  __shared__ T s_f[kJvpBatch * FC];
+  __shared__ T s_coef[kJvpBatch * KC * S];
+  __shared__ int s_live[kJvpBatch];
+  __shared__ int s_max_last;
+
+  const int tile = blockIdx.y * gridDim.x + blockIdx.x;
+  const int tid = threadIdx.y * kTile + threadIdx.x;
+  const int px = blockIdx.x * kTile + threadIdx.x, py = blockIdx.y * kTile + threadIdx.y;
+  const bool inside = px < W && py < H;
+  const T fx = T(px), fy = T(py);
+  const int2 range = ranges[tile];
+  const int64_t pix = int64_t(py) * W + px;
+  const int32_t last_k = inside ? last[pix] : 0;
+
+  T tr = T(1);
+  T dT[KC];
+  T dacc[KC][FC];
+#pragma unroll
+  for (int q = 0; q < KC; ++q) {
+    dT[q] = T(0);
+#pragma unroll
+    for (int j = 0; j < FC; ++j) dacc[q][j] = T(0);
+  }
+
+  if (tid == 0) s_max_last = 0;
+  __syncthreads();
+  if (last_k > 0) atomicMax(&s_max_last, last_k);
+  __syncthreads();
+  const int nmax = min(s_max_last, range.y - range.x);
+
+  for (int base = 0; base < nmax; base += kJvpBatch) {
+    const int nb = min(kJvpBatch, nmax - base);
+    __syncthreads();  // the previous batch is consumed
+    if (tid < nb) {
+      const int32_t g = ids[range.x + base + tid];
+      const T mx = means2d[2 * g], my = means2d[2 * g + 1], o = opac[g];
+      s_id[tid] = g;
+      s_geo[6 * tid + 0] = mx;
+      s_geo[6 * tid + 1] = my;
+      s_geo[6 * tid + 2] = conics[3 * g];
+      s_geo[6 * tid + 3] = conics[3 * g + 1];
+      s_geo[6 * tid + 4] = conics[3 * g + 2];
+      s_geo[6 * tid + 5] = o;
+      s_live[tid] = SplatLive(mx, my, o);
+#pragma unroll
+      for (int j = 0; j < FC; ++j) s_f[FC * tid + j] = j < nf ? feats[int64_t(g) * F + foff + j] : T(0);
+    }
+    __syncthreads();
+    // d power = A dx^2 + B dy^2 + C dx dy + D dx + E dy per (Gaussian, direction).
+    for (int idx = tid; idx < nb * KC; idx += kBlock) {
+      const int j = idx / KC, q = idx % KC;
+      T* c = s_coef + (j * KC + q) * S;
+      if (q < nk) {
+        const int64_t kg = int64_t(koff + q) * n + s_id[j];
+        const T a = s_geo[6 * j + 2], b = s_geo[6 * j + 3], cc = s_geo[6 * j + 4];
+        const T dmx = t_means2d[2 * kg], dmy = t_means2d[2 * kg + 1];
+        c[0] = T(-0.5) * t_conics[3 * kg];
+        c[1] = T(-0.5) * t_conics[3 * kg + 2];
+        c[2] = -t_conics[3 * kg + 1];
+        c[3] = a * dmx + b * dmy;
+        c[4] = b * dmx + cc * dmy;
+        c[5] = t_opac[kg];
+#pragma unroll
+        for (int f = 0; f < FC; ++f) c[6 + f] = f < nf ? t_feats[kg * F + foff + f] : T(0);
+      } else {
+#pragma unroll
+        for (int f = 0; f < S; ++f) c[f] = T(0);
+      }
+    }
+    __syncthreads();
+    for (int j = 0; j < nb; ++j) {
+      if (!s_live[j] || base + j >= last_k) continue;
+      const T dx = fx - s_geo[6 * j + 0], dy = fy - s_geo[6 * j + 1];
+      const T a = s_geo[6 * j + 2], b = s_geo[6 * j + 3], c = s_geo[6 * j + 4], o = s_geo[6 * j + 5];
+      const T power = T(-0.5) * (a * dx * dx + c * dy * dy) - b * dx * dy;
+      if (power > T(0)) continue;
+      const T gauss = exp(power);
+      const T raw = o * gauss;
+      const T alpha = ClampAlpha(raw);
+      if (alpha < T(kMinAlpha)) continue;
+      const bool pass = raw <= T(kMaxAlpha);  // the clamp's derivative, as in the backward
+      const T w = alpha * tr, one_minus = T(1) - alpha;
+#pragma unroll
+      for (int q = 0; q < KC; ++q) {
+        const T* cq = s_coef + (j * KC + q) * S;
+        const T dpow = (cq[0] * dx + cq[2] * dy + cq[3]) * dx + (cq[1] * dy + cq[4]) * dy;
+        const T dal = pass ? cq[5] * gauss + raw * dpow : T(0);
+        const T dw = dal * tr + alpha * dT[q];
+#pragma unroll
+        for (int f = 0; f < FC; ++f) dacc[q][f] += cq[6 + f] * w + s_f[FC * j + f] * dw;
+        dT[q] = dT[q] * one_minus - tr * dal;
+      }
+      tr = tr * one_minus;
+    }
+  }
+
+  if (inside) {
+    const int64_t hw = int64_t(H) * W;
+#pragma unroll
+    for (int q = 0; q < KC; ++q) {
+      if (q >= nk) continue;
+      const int64_t o = int64_t(koff + q) * hw + pix;
+      if (first) d_alpha[o] = -dT[q];
+#pragma unroll
+      for (int f = 0; f < FC; ++f)
+        if (f < nf) d_out[o * F + foff + f] = dacc[q][f];
+    }
+  }
+}
+
 // ---------------------------------------------------------------------------------------
 // Host side
 
@@ -608,6 +741,37 @@ ffi::Error Backward(cudaStream_t stream, Scratch& scratch, int64_t n, int64_t F,
   return ffi::Error::Success();
 }
 
+template <typename T>
+ffi::Error Jvp(cudaStream_t stream, Scratch& scratch, int64_t n, int64_t F, int64_t K, int W, int H,
+               const T* means2d, const T* conics, const T* opac, const T* feats, const int32_t* rects,
+               const int32_t* order, const int32_t* last, const T* t_means2d, const T* t_conics, const T* t_opac,
+               const T* t_feats, T* d_out, T* d_alpha) {
+  if (K == 0) return ffi::Error::Success();
+  const int tiles_x = (W + kTile - 1) / kTile, tiles_y = (H + kTile - 1) / kTile;
+  TileLists lists;
+  UDGS_RETURN_IF_ERROR(BuildTileLists(stream, scratch, n, order, rects, tiles_x, tiles_y, &lists));
+  // Every launch writes its whole (tangent, feature) block, N = 0 included: no memset.
+  const dim3 grid(tiles_x, tiles_y), block(kTile, kTile);
+  const int fc = ChunkWidth(F);
+  for (int64_t koff = 0; koff < K; koff += kJvpTangents) {
+    const int nk = static_cast<int>(K - koff < kJvpTangents ? K - koff : kJvpTangents);
+    for (int64_t foff = 0; foff == 0 || foff < F; foff += fc) {
+      const int nf = static_cast<int>(F - foff < fc ? F - foff : fc);
+      const bool first = foff == 0;
+      if (fc == 4)
+        BlendJvpKernel<T, 4, kJvpTangents><<<grid, block, 0, stream>>>(
+            lists.ranges, lists.ids, W, H, means2d, conics, opac, feats, n, F, int(foff), nf, int(koff), nk, first,
+            last, t_means2d, t_conics, t_opac, t_feats, d_out, d_alpha);
+      else
+        BlendJvpKernel<T, 8, kJvpTangents><<<grid, block, 0, stream>>>(
+            lists.ranges, lists.ids, W, H, means2d, conics, opac, feats, n, F, int(foff), nf, int(koff), nk, first,
+            last, t_means2d, t_conics, t_opac, t_feats, d_out, d_alpha);
+      UDGS_CUDA_CHECK(cudaGetLastError());
+    }
+  }
+  return ffi::Error::Success();
+}
+
 // ---------------------------------------------------------------------------------------
 // FFI handlers (argument checks identical to the CPU kernel)
 
@@ -681,6 +845,69 @@ ffi::Error BackwardImpl(cudaStream_t stream, ffi::ScratchAllocator scratch_alloc
                           g_feats->typed_data<double>());
 }
 
+// The JVP's inputs: primal arrays as for the forward (no depths: `order` is given) and K
+// stacked tangents [K, N, ...], all of one float dtype (as CheckJvpShapes on the CPU).
+ffi::Error CheckJvpShapes(const ffi::AnyBuffer& means2d, const ffi::AnyBuffer& conics, const ffi::AnyBuffer& opac,
+                          const ffi::AnyBuffer& feats, ffi::Buffer<ffi::S32> rects, ffi::Buffer<ffi::S32> order,
+                          const ffi::AnyBuffer& t_means2d, const ffi::AnyBuffer& t_conics,
+                          const ffi::AnyBuffer& t_opac, const ffi::AnyBuffer& t_feats, int64_t* n, int64_t* F,
+                          int64_t* K) {
+  auto md = means2d.dimensions();
+  auto fd = feats.dimensions();
+  auto td = t_means2d.dimensions();
+  if (md.size() != 2 || md[1] != 2) return ffi::Error::InvalidArgument("means2d must be [N, 2]");
+  *n = md[0];
+  if (fd.size() != 2 || fd[0] != *n) return ffi::Error::InvalidArgument("features must be [N, F]");
+  *F = fd[1];
+  if (td.size() != 3 || td[1] != *n || td[2] != 2)
+    return ffi::Error::InvalidArgument("means2d tangents must be [K, N, 2]");
+  *K = td[0];
+  if (*n > std::numeric_limits<int32_t>::max())
+    return ffi::Error::InvalidArgument("the CUDA rasterizer supports at most 2^31 - 1 Gaussians");
+  const size_t kn = static_cast<size_t>(*K * *n);
+  if (conics.element_count() != static_cast<size_t>(3 * *n)) return ffi::Error::InvalidArgument("conics must be [N, 3]");
+  if (opac.element_count() != static_cast<size_t>(*n)) return ffi::Error::InvalidArgument("opacities must be [N]");
+  if (rects.element_count() != static_cast<size_t>(4 * *n)) return ffi::Error::InvalidArgument("rects must be [N, 4]");
+  if (order.element_count() != static_cast<size_t>(*n)) return ffi::Error::InvalidArgument("order must be [N]");
+  if (t_conics.element_count() != 3 * kn) return ffi::Error::InvalidArgument("conics tangents must be [K, N, 3]");
+  if (t_opac.element_count() != kn) return ffi::Error::InvalidArgument("opacity tangents must be [K, N]");
+  if (t_feats.element_count() != kn * static_cast<size_t>(*F))
+    return ffi::Error::InvalidArgument("feature tangents must be [K, N, F]");
+  auto dt = means2d.element_type();
+  if (dt != ffi::F32 && dt != ffi::F64) return ffi::Error::InvalidArgument("rasterizer supports float32 and float64");
+  for (const ffi::AnyBuffer* b : {&conics, &opac, &feats, &t_means2d, &t_conics, &t_opac, &t_feats})
+    if (b->element_type() != dt) return ffi::Error::InvalidArgument("all float inputs must share one dtype");
+  return ffi::Error::Success();
+}
+
+ffi::Error JvpImpl(cudaStream_t stream, ffi::ScratchAllocator scratch_alloc, ffi::AnyBuffer means2d,
+                   ffi::AnyBuffer conics, ffi::AnyBuffer opac, ffi::AnyBuffer feats, ffi::Buffer<ffi::S32> rects,
+                   ffi::Buffer<ffi::S32> order, ffi::Buffer<ffi::S32> last, ffi::AnyBuffer t_means2d,
+                   ffi::AnyBuffer t_conics, ffi::AnyBuffer t_opac, ffi::AnyBuffer t_feats, int64_t width,
+                   int64_t height, ffi::Result<ffi::AnyBuffer> d_out, ffi::Result<ffi::AnyBuffer> d_alpha) {
+  int64_t n, F, K;
+  UDGS_RETURN_IF_ERROR(
+      CheckJvpShapes(means2d, conics, opac, feats, rects, order, t_means2d, t_conics, t_opac, t_feats, &n, &F, &K));
+  if (width <= 0 || height <= 0) return ffi::Error::InvalidArgument("image size must be positive");
+  const int W = static_cast<int>(width), H = static_cast<int>(height);
+  if (last.element_count() != static_cast<size_t>(W) * H) return ffi::Error::InvalidArgument("last must be [H, W]");
+  if (d_out->element_count() != static_cast<size_t>(K * W * H * F) ||
+      d_alpha->element_count() != static_cast<size_t>(K * W * H))
+    return ffi::Error::InvalidArgument("tangent outputs must be [K, H, W, F] and [K, H, W]");
+  Scratch scratch(scratch_alloc);
+  if (means2d.element_type() == ffi::F32)
+    return Jvp<float>(stream, scratch, n, F, K, W, H, means2d.typed_data<float>(), conics.typed_data<float>(),
+                      opac.typed_data<float>(), feats.typed_data<float>(), rects.typed_data(), order.typed_data(),
+                      last.typed_data(), t_means2d.typed_data<float>(), t_conics.typed_data<float>(),
+                      t_opac.typed_data<float>(), t_feats.typed_data<float>(), d_out->typed_data<float>(),
+                      d_alpha->typed_data<float>());
+  return Jvp<double>(stream, scratch, n, F, K, W, H, means2d.typed_data<double>(), conics.typed_data<double>(),
+                     opac.typed_data<double>(), feats.typed_data<double>(), rects.typed_data(), order.typed_data(),
+                     last.typed_data(), t_means2d.typed_data<double>(), t_conics.typed_data<double>(),
+                     t_opac.typed_data<double>(), t_feats.typed_data<double>(), d_out->typed_data<double>(),
+                     d_alpha->typed_data<double>());
+}
+
 }  // namespace udgs_cuda
 
 XLA_FFI_DEFINE_HANDLER_SYMBOL(UdgsRasterizeForwardCuda, udgs_cuda::ForwardImpl,
@@ -688,3 +915,6 @@ XLA_FFI_DEFINE_HANDLER_SYMBOL(UdgsRasterizeForwardCuda, udgs_cuda::ForwardImpl,
 
 XLA_FFI_DEFINE_HANDLER_SYMBOL(UdgsRasterizeBackwardCuda, udgs_cuda::BackwardImpl,
                               UDGS_RASTERIZE_BACKWARD_SIGNATURE(ffi::Ffi::Bind().Ctx<ffi::PlatformStream<cudaStream_t>>().Ctx<ffi::ScratchAllocator>()));
+
+XLA_FFI_DEFINE_HANDLER_SYMBOL(UdgsRasterizeJvpCuda, udgs_cuda::JvpImpl,
+                              UDGS_RASTERIZE_JVP_SIGNATURE(ffi::Ffi::Bind().Ctx<ffi::PlatformStream<cudaStream_t>>().Ctx<ffi::ScratchAllocator>()));

@@ -38,3 +38,22 @@
       .Ret<xla::ffi::AnyBuffer>()            /* d conics */                        \
       .Ret<xla::ffi::AnyBuffer>()            /* d opacities */                     \
       .Ret<xla::ffi::AnyBuffer>()            /* d features */
+
+// Forward mode: K stacked tangents of the four differentiable inputs in, K tangent images
+// out, from the primal inputs and the forward's residuals (order, last).
+#define UDGS_RASTERIZE_JVP_SIGNATURE(binding)                                       \
+  binding.Arg<xla::ffi::AnyBuffer>()         /* means2d [N, 2] */                  \
+      .Arg<xla::ffi::AnyBuffer>()            /* conics [N, 3] */                   \
+      .Arg<xla::ffi::AnyBuffer>()            /* opacities [N] */                   \
+      .Arg<xla::ffi::AnyBuffer>()            /* features [N, F] */                 \
+      .Arg<xla::ffi::Buffer<xla::ffi::S32>>() /* rects [N, 4] */                   \
+      .Arg<xla::ffi::Buffer<xla::ffi::S32>>() /* order (forward residual) [N] */   \
+      .Arg<xla::ffi::Buffer<xla::ffi::S32>>() /* last contributor [H, W] */        \
+      .Arg<xla::ffi::AnyBuffer>()            /* d means2d [K, N, 2] */             \
+      .Arg<xla::ffi::AnyBuffer>()            /* d conics [K, N, 3] */              \
+      .Arg<xla::ffi::AnyBuffer>()            /* d opacities [K, N] */              \
+      .Arg<xla::ffi::AnyBuffer>()            /* d features [K, N, F] */            \
+      .Attr<int64_t>("width")                                                       \
+      .Attr<int64_t>("height")                                                      \
+      .Ret<xla::ffi::AnyBuffer>()            /* d out [K, H, W, F] */              \
+      .Ret<xla::ffi::AnyBuffer>()            /* d alpha [K, H, W] */

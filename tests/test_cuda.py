@@ -6,7 +6,7 @@ Two kinds of tests:
   the jaxlib FFI headers (skipped where ``nvcc`` is absent), and the built extension imports
   and registers without a GPU;
 * CPU-vs-CUDA comparisons (values, contribution counts, radii, gradients w.r.t. every input
-  and the pose), which run only where JAX sees a GPU: the same ``render`` call is evaluated
+  and the pose, forward-mode tangents), which run only where JAX sees a GPU: the same ``render`` call is evaluated
   under ``jax.default_device`` of the GPU and of the CPU, so XLA picks the CUDA kernel for
   one and the CPU kernel for the other.
 
@@ -79,7 +79,7 @@ def test_cuda_module_imports_without_gpu():
         pytest.skip("CUDA rasterizer not built (no nvcc at install time)")
     assert mod.abi_version() == rasterize_module.ABI_VERSION
     regs = mod.registrations()
-    assert set(regs) == {rasterize_module.FWD_TARGET, rasterize_module.BWD_TARGET}
+    assert set(regs) == {rasterize_module.FWD_TARGET, rasterize_module.BWD_TARGET, rasterize_module.JVP_TARGET}
     assert rasterize_module.HAS_CUDA
     # Registering a CUDA target on a CPU-only jaxlib is accepted (it is just never used).
     for name, capsule in regs.items():
@@ -345,3 +345,113 @@ def test_vmap_and_scan_on_gpu():
     c = on_device(jax.devices("cpu")[0], batched, taus, *scene)
     np.testing.assert_allclose(a, b, atol=1e-6)
     np.testing.assert_allclose(a, c, atol=2e-5)
+
+
+# --------------------------------------------------------------------------------------
+# forward mode (udgs_rasterize_jvp), CPU vs CUDA (GPU only)
+
+
+def images_fn(cam, means, scales, quats, colors, opacities, tau, T0):
+    out = render(means, scales, quats, colors, opacities, cam, retract(tau, T0))
+    return out.color, out.depth, out.alpha
+
+
+def pose_jacobian_fn(cam):
+    """jacfwd w.r.t. the 6-vector pose tangent: one JVP kernel call with K = 6."""
+    def f(means, scales, quats, colors, opacities, tau, T0):
+        return jax.jacfwd(lambda t: images_fn(cam, means, scales, quats, colors, opacities, t, T0))(tau)
+    return f
+
+
+def jvp_all_fn(cam):
+    def f(primals, tangents, T0):
+        return jax.jvp(lambda *a: images_fn(cam, *a, T0), tuple(primals), tuple(tangents))[1]
+    return f
+
+
+def assert_tangents_close(tg, tc, rtol, atol_rel):
+    for name, a, b in zip(("color", "depth", "alpha"), tg, tc):
+        scale = float(np.max(np.abs(b)))
+        assert scale > 0, f"CPU tangent of {name} vanished: degenerate scene"
+        assert np.all(np.isfinite(a)), name
+        np.testing.assert_allclose(a, b, rtol=rtol, atol=atol_rel * scale, err_msg=name)
+
+
+@needs_gpu
+@pytest.mark.parametrize("seed", [0, 5])
+def test_jvp_pose_jacobian_float64(x64, seed):
+    scene = random_scene(seed, n=80)
+    T0 = pose(seed)
+    jg, jc = both(pose_jacobian_fn(CAM), *scene, np.zeros(6), T0)
+    assert jg[0].shape == (CAM.height, CAM.width, 3, 6)
+    assert_tangents_close(jg, jc, rtol=1e-7, atol_rel=1e-9)
+
+
+@needs_gpu
+def test_jvp_pose_jacobian_float32():
+    scene = random_scene(4, n=80, dtype=np.float32)
+    T0 = pose(4, np.float32)
+    jg, jc = both(pose_jacobian_fn(CAM), *scene, np.zeros(6, np.float32), T0)
+    for name, a, b in zip(("color", "depth", "alpha"), jg, jc):
+        a, b = a.reshape(-1, 6), b.reshape(-1, 6)
+        for k in range(6):
+            cos = a[:, k] @ b[:, k] / (np.linalg.norm(a[:, k]) * np.linalg.norm(b[:, k]))
+            assert cos > 0.9999, f"{name}, pose component {k}: cosine {cos}"
+        np.testing.assert_allclose(a, b, atol=1e-3 * np.abs(b).max(), err_msg=name)
+
+
+@needs_gpu
+def test_jvp_all_inputs_odd_image_size(x64):
+    scene = random_scene(13, n=70)
+    rng = np.random.default_rng(14)
+    primals = [*scene, np.zeros(6)]
+    tangents = [rng.normal(size=np.shape(a)) for a in primals]
+    tg, tc = both(jvp_all_fn(CAM_ODD), primals, tangents, np.eye(4))
+    assert_tangents_close(tg, tc, rtol=1e-7, atol_rel=1e-9)
+
+
+@needs_gpu
+@pytest.mark.parametrize("n_features", [1, 4, 7, 11])
+def test_jvp_generic_features_many_tangents(x64, n_features):
+    """Feature chunks (4, else 8 per launch) x tangent chunks (6 per launch): K = 9 directions."""
+    scene = random_scene(12, n=60)
+    proj = project(*(jnp.asarray(a) for a in (scene[0], scene[1], scene[2], scene[4])), CAM, jnp.asarray(pose(12)))
+    rng = np.random.default_rng(n_features)
+    feats = rng.normal(size=(60, n_features))
+    prim = (np.asarray(proj.means2d), np.asarray(proj.conics), scene[4], feats)
+    rest = (np.asarray(proj.depths), np.asarray(proj.rects))
+    tans = tuple(rng.normal(size=(9, *np.shape(a))) for a in prim)
+
+    def f(prim, tans, rest):
+        def tile(*p):
+            r = rasterize(*p, *rest, CAM.width, CAM.height)
+            return r.features, r.alpha
+        return jax.vmap(lambda *t: jax.jvp(tile, prim, t)[1])(*tans)
+
+    (fg, ag), (fc, ac) = both(f, prim, tans, rest)
+    assert fg.shape == (9, CAM.height, CAM.width, n_features)
+    np.testing.assert_allclose(fg, fc, rtol=1e-7, atol=1e-10 * max(1.0, np.abs(fc).max()))
+    np.testing.assert_allclose(ag, ac, rtol=1e-7, atol=1e-10 * max(1.0, np.abs(ac).max()))
+
+
+@needs_gpu
+def test_jvp_dense_vga_scene(x64):
+    """640x480, thousands of splats (several 32-Gaussian JVP batches per tile, saturation)."""
+    scene = random_scene(21, n=6000, spread=1.2, depth=(1.0, 6.0), scale=(0.01, 0.15), opacity=(0.3, 0.99))
+    T = pose(21)
+    jg, jc = both(pose_jacobian_fn(CAM_VGA), *scene, np.zeros(6), T)
+    assert_tangents_close(jg, jc, rtol=1e-6, atol_rel=1e-8)
+
+
+@needs_gpu
+def test_jvp_empty_and_culled_scenes():
+    z3, z4 = np.zeros((0, 3), np.float32), np.zeros((0, 4), np.float32)
+    jg, _ = both(pose_jacobian_fn(CAM), z3, z3, z4, z3, np.zeros((0,), np.float32), np.zeros(6, np.float32),
+                 np.eye(4, dtype=np.float32))
+    for a in jg:
+        np.testing.assert_array_equal(a, 0.0)
+    scene = list(random_scene(3, n=30, dtype=np.float32))
+    scene[0][:, 2] = -2.0  # all behind the camera
+    jg, _ = both(pose_jacobian_fn(CAM), *scene, np.zeros(6, np.float32), np.eye(4, dtype=np.float32))
+    for a in jg:
+        np.testing.assert_array_equal(a, 0.0)
