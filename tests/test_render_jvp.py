@@ -213,6 +213,22 @@ def test_linearize_and_generic_features(x64):
     for x, y in zip((*o, *d), (*orf, *dr)):
         np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-8, atol=1e-11 * float(jnp.abs(y).max()))
 
+    # The linear map batched over 3 directions (K = 3 in one call) and its transpose (one
+    # backward call per direction): <J V, U> = <V, J^T U>.
+    def f(*p):
+        r = rasterize(*p, proj.depths, proj.rects, CAM.width, CAM.height)
+        return r.features, r.alpha
+
+    lin = jax.linearize(f, *prim)[1]
+    V = tuple(jnp.asarray(rng.normal(size=(3, *a.shape))) for a in prim)
+    U = (jnp.asarray(rng.normal(size=(3, CAM.height, CAM.width, 7))),
+         jnp.asarray(rng.normal(size=(3, CAM.height, CAM.width))))
+    jv = jax.jit(jax.vmap(lin))(*V)
+    jtu = jax.jit(jax.linear_transpose(jax.vmap(lin), *V))(U)
+    lhs = sum(float(jnp.vdot(a, b)) for a, b in zip(jv, U))
+    rhs = sum(float(jnp.vdot(a, b)) for a, b in zip(V, jtu))
+    assert abs(lhs - rhs) <= 1e-10 * abs(lhs), (lhs, rhs)
+
 
 # --------------------------------------------------------------------------------------
 # composability
