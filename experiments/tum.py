@@ -46,81 +46,148 @@ def _depth_colormap(d: np.ndarray) -> np.ndarray:
     return img
 
 
-def evaluate(result, seq, out: Path, every: int = 5, max_png: int = 8) -> dict:
-    """Trajectory and rendering metrics of a SLAM result against the sequence."""
-    import cv2
-
+def trajectory_metrics(result, gt) -> dict:
+    """ATE (SE(3) and Sim(3), all frames and keyframes), Sim(3) scale, and RPE over 1 frame
+    and 1 second with the 1-frame RPE ratio (translation RPE / RMS true per-frame motion,
+    as ../shared/peers/ate.py reports for the peers)."""
     from udgs_jax.data.trajectory import Trajectory
-    from udgs_jax.eval import ate, default_lpips, psnr, ssim
+    from udgs_jax.eval import associate_trajectories, ate, rpe
 
     m: dict = {}
-    gt = seq.gt_trajectory
     est = Trajectory(result.timestamps, result.poses_c2w)
     kf = result.kf_frames
     est_kf = Trajectory(result.timestamps[kf], result.poses_c2w[kf])
-    if gt is not None and len(gt):
-        for name, tr in (("all", est), ("keyframes", est_kf)):
-            for al in ("se3", "sim3"):
-                try:
-                    r = ate(tr, gt, align=al, max_diff=0.02)
-                    m[f"ate_{al}_{name}_cm"] = 100 * r.rmse
-                    m[f"ate_{al}_{name}_pairs"] = r.num_pairs
-                    if al == "sim3":
-                        m[f"sim3_scale_{name}"] = r.scale
-                except Exception as e:  # too few pairs
-                    m[f"ate_{al}_{name}_cm"] = None
-                    m[f"ate_{al}_{name}_error"] = str(e)
+    for name, tr in (("all", est), ("keyframes", est_kf)):
+        for al in ("se3", "sim3"):
+            try:
+                r = ate(tr, gt, align=al, max_diff=0.02)
+                m[f"ate_{al}_{name}_cm"] = 100 * r.rmse
+                m[f"ate_{al}_{name}_pairs"] = r.num_pairs
+                if al == "sim3":
+                    m[f"sim3_scale_{name}"] = r.scale
+            except Exception as e:  # too few pairs
+                m[f"ate_{al}_{name}_cm"] = None
+                m[f"ate_{al}_{name}_error"] = str(e)
+    try:
+        ie, ig = associate_trajectories(est, gt, 0.02)
+        dt = float(np.median(np.diff(result.timestamps))) if len(result.timestamps) > 1 else 1.0
+        r1 = rpe(est, gt, delta=1, max_diff=0.02)
+        step = np.sqrt(np.mean(np.sum(np.diff(gt.positions[ig], axis=0) ** 2, axis=1)))
+        m.update(rpe_1frame_trans_cm=100 * r1.trans_rmse, rpe_1frame_rot_deg=r1.rot_rmse,
+                 rpe_ratio_1frame=r1.trans_rmse / max(step, 1e-12), gt_motion_per_frame_cm=100 * step)
+        d1s = max(1, int(round(1.0 / max(dt, 1e-6))))
+        if len(ie) > d1s:
+            rs = rpe(est, gt, delta=d1s, max_diff=0.02)
+            m.update(rpe_1s_trans_cm=100 * rs.trans_rmse, rpe_1s_rot_deg=rs.rot_rmse, rpe_1s_frames=d1s)
+    except Exception as e:
+        m["rpe_error"] = str(e)
+    return m
+
+
+def _save_row(path: Path, rgb: np.ndarray, o) -> None:
+    import cv2
+
+    img = np.clip(np.asarray(o.color), 0, 1)
+    a = np.asarray(o.alpha)
+    d = np.where(a > 0.5, np.asarray(o.depth) / np.maximum(a, 1e-6), 0)
+    row = np.concatenate([rgb, (img * 255).astype(np.uint8), _depth_colormap(d)], 1)
+    cv2.imwrite(str(path), row[..., ::-1])
+
+
+def render_metrics(result, seq, out: Path, every: int = 5, max_png: int = 8, worst: int = 3) -> tuple[dict, list]:
+    """The rendering protocol (README, "Evaluation protocol").
+
+    After the run, the final map is rendered at the estimated pose of every ``every``-th
+    frame that is not a keyframe (MonoGS's protocol: views the map was not fitted to) and
+    at every keyframe (at its mapping-refined pose: views it was fitted to), PSNR over the
+    pixels with a valid input colour, SSIM, LPIPS. Map error and pose error are seen apart:
+    a low keyframe PSNR is a map that underfits, a gap between keyframes and the other
+    frames is pose error or overfitting. Writes ``render_XXXX.png`` (input | render |
+    depth) for the first ``max_png`` evaluated frames and ``worst_N_XXXX.png`` for the
+    ``worst`` lowest-PSNR non-keyframes. Returns ``(summary, per_frame)``.
+    """
+    from udgs_jax.eval import default_lpips, psnr, ssim
+
     lp = default_lpips()
-    kfs = set(kf)
-    eval_idx = [i for i in range(0, len(seq), every) if i not in kfs]
-    ps, ss, ls = [], [], []
-    for n, i in enumerate(eval_idx):
+    kfs = set(result.kf_frames)
+    jobs = [(i, "frame") for i in range(0, len(seq), every) if i not in kfs]
+    jobs += [(i, "keyframe") for i in result.kf_frames]
+    per_frame, renders = [], {}
+    n_png = 0
+    for i, kind in jobs:
         fr = seq[i]
         o = result.render(result.poses_c2w[i])
         img = np.clip(np.asarray(o.color), 0, 1)
         ref = fr.rgb.astype(np.float32) / 255.0
-        mask = fr.valid_mask
-        ps.append(float(psnr(img, ref, mask)))
-        ss.append(float(ssim(img, ref)))
-        l = lp(img, ref)
-        if l is not None:
-            ls.append(l)
-        if n < max_png:
-            a = np.asarray(o.alpha)
-            d = np.where(a > 0.5, np.asarray(o.depth) / np.maximum(a, 1e-6), 0)
-            row = np.concatenate([fr.rgb, (img * 255).astype(np.uint8), _depth_colormap(d)], 1)
-            cv2.imwrite(str(out / f"render_{i:04d}.png"), row[..., ::-1])
-    m["render_eval_frames"] = len(eval_idx)
-    m["psnr"] = float(np.mean(ps)) if ps else None
-    m["ssim"] = float(np.mean(ss)) if ss else None
-    m["lpips"] = float(np.mean(ls)) if ls else None
-    if not ls:
+        e = {"frame": i, "timestamp": float(result.timestamps[i]), "kind": kind,
+             "psnr": float(psnr(img, ref, fr.valid_mask)), "ssim": float(ssim(img, ref)),
+             "lpips": lp(img, ref), "alpha_mean": float(np.asarray(o.alpha).mean())}
+        per_frame.append(e)
+        if kind == "frame" and n_png < max_png:
+            _save_row(out / f"render_{i:04d}.png", fr.rgb, o)
+            n_png += 1
+    nonkf = sorted((e for e in per_frame if e["kind"] == "frame"), key=lambda e: e["psnr"])
+    for rank, e in enumerate(nonkf[:worst]):
+        _save_row(out / f"worst_{rank + 1}_{e['frame']:04d}.png", seq[e["frame"]].rgb, result.render(result.poses_c2w[e["frame"]]))
+    m: dict = {}
+    for suffix, kind in (("", "frame"), ("_kf", "keyframe")):
+        es = [e for e in per_frame if e["kind"] == kind]
+        m[f"render_eval_frames{suffix}"] = len(es)
+        for k in ("psnr", "ssim", "lpips"):
+            v = [e[k] for e in es if e[k] is not None]
+            m[f"{k}{suffix}"] = float(np.mean(v)) if v else None
+    m["worst_frames"] = [e["frame"] for e in nonkf[:worst]]
+    if m["lpips"] is None:
         m["lpips_note"] = lp.reason
-    if gt is not None and len(gt):
+    return m, per_frame
+
+
+def plot_trajectory(result, seq, out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from udgs_jax.data.trajectory import Trajectory
+    from udgs_jax.eval import associate_trajectories, ate
+
+    gt = seq.gt_trajectory
+    est = Trajectory(result.timestamps, result.poses_c2w)
+    r = ate(est, gt, align="sim3", max_diff=0.02)
+    ie, ig = associate_trajectories(est, gt, 0.02)
+    pe = r.alignment.apply_points(est.positions[ie])
+    pg = gt.positions[ig]
+    fig, ax = plt.subplots(1, 2, figsize=(10, 4.5))
+    for a_, (x, y) in zip(ax, ((0, 1), (0, 2))):
+        a_.plot(pg[:, x], pg[:, y], "k-", label="ground truth")
+        a_.plot(pe[:, x], pe[:, y], "r-", label="estimate (Sim(3) aligned)")
+        a_.set_xlabel("xyz"[x] + " [m]")
+        a_.set_ylabel("xyz"[y] + " [m]")
+        a_.axis("equal")
+    ax[0].legend()
+    fig.suptitle(f"{seq.name}: ATE Sim(3) {100 * r.rmse:.2f} cm")
+    fig.tight_layout()
+    fig.savefig(out / "trajectory.png", dpi=100)
+    plt.close(fig)
+
+
+def evaluate(result, seq, out: Path, every: int = 5, max_png: int = 8) -> dict:
+    """Trajectory and rendering metrics of a SLAM result against the sequence; writes
+    ``render_metrics.json`` (per evaluated frame), renders and ``trajectory.png``."""
+    m: dict = {}
+    gt = seq.gt_trajectory
+    has_gt = gt is not None and len(gt) > 0
+    if has_gt:
+        m.update(trajectory_metrics(result, gt))
+    summary, per_frame = render_metrics(result, seq, out, every, max_png)
+    m.update(summary)
+    with open(out / "render_metrics.json", "w") as f:
+        json.dump({"protocol": "final map rendered at the estimated pose of every %d-th non-keyframe and at every "
+                   "keyframe (refined pose); PSNR on valid pixels, SSIM 11x11 sigma 1.5, LPIPS AlexNet v0.1" % every,
+                   "frames": per_frame}, f, indent=1)
+    if has_gt:
         try:
-            import matplotlib
-
-            matplotlib.use("Agg")
-            import matplotlib.pyplot as plt
-
-            from udgs_jax.eval import associate_trajectories
-
-            r = ate(est, gt, align="sim3", max_diff=0.02)
-            ie, ig = associate_trajectories(est, gt, 0.02)
-            pe = r.alignment.apply_points(est.positions[ie])
-            pg = gt.positions[ig]
-            fig, ax = plt.subplots(1, 2, figsize=(10, 4.5))
-            for a_, (x, y) in zip(ax, ((0, 1), (0, 2))):
-                a_.plot(pg[:, x], pg[:, y], "k-", label="ground truth")
-                a_.plot(pe[:, x], pe[:, y], "r-", label="estimate (Sim(3) aligned)")
-                a_.set_xlabel("xyz"[x] + " [m]")
-                a_.set_ylabel("xyz"[y] + " [m]")
-                a_.axis("equal")
-            ax[0].legend()
-            fig.suptitle(f"{seq.name}: ATE Sim(3) {100 * r.rmse:.2f} cm")
-            fig.tight_layout()
-            fig.savefig(out / "trajectory.png", dpi=100)
-            plt.close(fig)
+            plot_trajectory(result, seq, out)
         except Exception as e:  # plotting is a convenience
             logging.warning("trajectory.png not written: %s", e)
     return m
@@ -204,7 +271,8 @@ def main(argv=None) -> int:
     })
     with open(out / "metrics.json", "w") as f:
         json.dump(metrics, f, indent=1, default=float)
-    keys = ["ate_sim3_keyframes_cm", "ate_se3_keyframes_cm", "ate_sim3_all_cm", "ate_se3_all_cm", "psnr", "ssim", "lpips", "fps", "keyframes", "gaussians"]
+    keys = ["ate_sim3_all_cm", "ate_se3_all_cm", "sim3_scale_all", "rpe_ratio_1frame", "psnr", "ssim", "lpips",
+            "psnr_kf", "ssim_kf", "lpips_kf", "fps", "keyframes", "gaussians"]
     print(json.dumps({k: metrics.get(k) for k in keys}, default=float))
     print(f"outputs in {out}")
     return 0

@@ -83,6 +83,8 @@ optimize_kf_poses: true
 isotropy_weight: 10.0
 # Mapping depth term |D_hat - alpha D| uses every pixel with valid depth; set > 0 to further restrict it to rendered opacity above this.
 map_alpha_depth: 0.0
+# Weight of the D-SSIM term in the mapping colour loss, (1 - w) L1 + w (1 - SSIM) (3DGS uses 0.2; 0 = the paper's L1).
+map_ssim_weight: 0.0
 # Weight (metres per unit) of the coverage term mean(1 - alpha) on valid-depth pixels in mapping.
 map_coverage_weight: 0.5
 # Initial Gaussian capacity (static shapes); doubled (with one re-jit) when full.

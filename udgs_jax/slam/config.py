@@ -65,6 +65,8 @@ DOCS: dict[str, str] = {
     "isotropy_weight": "Weight of the isotropy regulariser mean|s - mean(s)|.",
     "map_alpha_depth": "Mapping depth term |D_hat - alpha D| uses every pixel with valid depth; "
     "set > 0 to further restrict it to rendered opacity above this.",
+    "map_ssim_weight": "Weight of the D-SSIM term in the mapping colour loss, (1 - w) L1 + w (1 - SSIM) "
+    "(3DGS uses 0.2; 0 = the paper's L1).",
     "map_coverage_weight": "Weight (metres per unit) of the coverage term mean(1 - alpha) on valid-depth pixels in mapping.",
     # -- Gaussians ----------------------------------------------------------------------
     "capacity": "Initial Gaussian capacity (static shapes); doubled (with one re-jit) when full.",
@@ -138,6 +140,7 @@ class SlamConfig:
     isotropy_weight: float = 10.0
     map_alpha_depth: float = 0.0
     map_coverage_weight: float = 0.5
+    map_ssim_weight: float = 0.0
 
     capacity: int = 16384
     kf_capacity: int = 32

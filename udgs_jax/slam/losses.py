@@ -18,6 +18,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from udgs_jax.eval.image import ssim
+
 
 def scharr_magnitude(grey: jnp.ndarray) -> jnp.ndarray:
     """Scharr gradient magnitude of ``[H, W]`` (edge-replicated borders), like cv2.Scharr."""
@@ -62,11 +64,22 @@ def tracking_loss(out, rgb, depth, depth_valid, rgb_mask, exposure, lam: float, 
     return lam * e_pho + (1.0 - lam) * e_geo
 
 
+def dssim(img: jnp.ndarray, ref: jnp.ndarray, valid: jnp.ndarray) -> jnp.ndarray:
+    """``1 - SSIM`` (11x11 Gaussian window, sigma 1.5) averaged over window centres in ``valid``:
+    the structural term of the 3DGS loss, which rewards sharp edges that L1 alone blurs."""
+    s = ssim(img, ref, return_map=True)  # [H - 10, W - 10, 3]
+    v = valid[5:-5, 5:-5]
+    return 1.0 - _masked_mean(s.mean(-1), v)
+
+
 def mapping_loss(out, rgb, depth, depth_valid, rgb_valid, exposure, lam: float, alpha_depth: float = 0.0,
-                 coverage: float = 0.0):
-    """Eq. 10 for mapping: colour L1 on valid pixels, ``|D_hat - alpha D|`` on valid depth."""
+                 coverage: float = 0.0, ssim_weight: float = 0.0):
+    """Eq. 10 for mapping: colour L1 on valid pixels (mixed with D-SSIM by ``ssim_weight``,
+    as 3DGS), ``|D_hat - alpha D|`` on valid depth."""
     img = apply_exposure(out.color, exposure)
     e_pho = _masked_mean(jnp.abs(img - rgb).sum(-1), rgb_valid) / 3.0
+    if ssim_weight > 0:
+        e_pho = (1.0 - ssim_weight) * e_pho + ssim_weight * dssim(img, rgb, rgb_valid)
     dmask = depth_valid
     if alpha_depth > 0:
         dmask = dmask & (out.alpha > alpha_depth)

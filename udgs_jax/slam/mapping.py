@@ -89,7 +89,7 @@ def _iterate(state, n_iters, cam, cfg, key, k_it, views, pose_mask, in_win, forc
             rgb = kfs.rgb[k].astype(jnp.float32) / 255.0
             total = total + mapping_loss(out, rgb, kfs.depth[k], kfs.depth_valid[k], kfs.rgb_valid[k],
                                          kp["exposure"][k], cfg.lambda_color, cfg.map_alpha_depth,
-                                         cfg.map_coverage_weight)
+                                         cfg.map_coverage_weight, cfg.map_ssim_weight)
         iso = isotropy_loss(gp["log_scales"], active)
         return total / V + cfg.isotropy_weight * iso
 
