@@ -41,6 +41,9 @@ class GaussianMap:
     kf_id: [C] int32 keyframe (its index in the keyframe buffer) that created the Gaussian, -1 free.
     birth_frame: [C] int32 frame index at which it was created.
     n_obs: [C] int32 number of later tracked frames in which it was visible.
+    grad2d_sum: [C] float32 sum over mapping renders of the view-space positional gradient
+        norm (3DGS's densification statistic, in its NDC units); grad2d_count: [C] float32
+        number of those renders in which the Gaussian was visible. Reset by densification.
     """
 
     means: jnp.ndarray
@@ -52,6 +55,8 @@ class GaussianMap:
     kf_id: jnp.ndarray
     birth_frame: jnp.ndarray
     n_obs: jnp.ndarray
+    grad2d_sum: jnp.ndarray
+    grad2d_count: jnp.ndarray
 
     @property
     def capacity(self) -> int:
@@ -76,6 +81,8 @@ def empty_map(capacity: int) -> GaussianMap:
         kf_id=jnp.full((c,), -1, jnp.int32),
         birth_frame=jnp.zeros((c,), jnp.int32),
         n_obs=jnp.zeros((c,), jnp.int32),
+        grad2d_sum=jnp.zeros((c,), jnp.float32),
+        grad2d_count=jnp.zeros((c,), jnp.float32),
     )
 
 
@@ -156,6 +163,8 @@ def insert(g: GaussianMap, new: dict, kf_id: int, frame: int) -> tuple[GaussianM
     d["kf_id"][slots] = kf_id
     d["birth_frame"][slots] = frame
     d["n_obs"][slots] = 0
+    d["grad2d_sum"][slots] = 0
+    d["grad2d_count"][slots] = 0
     return from_numpy(d), slots, grown
 
 
@@ -187,6 +196,8 @@ def remove(g: GaussianMap, mask: np.ndarray) -> GaussianMap:
     d["active"][mask] = False
     d["kf_id"][mask] = -1
     d["n_obs"][mask] = 0
+    d["grad2d_sum"][mask] = 0
+    d["grad2d_count"][mask] = 0
     return from_numpy(d)
 
 

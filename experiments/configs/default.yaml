@@ -27,6 +27,16 @@ track_lr_trans: 0.002
 track_lr_rot: 0.003
 # Adam learning rate of the per-frame affine exposure (a, b): I' = exp(a) I + b.
 track_lr_exposure: 0.01
+# Tracking optimiser: 'gn' (Levenberg-Marquardt on the per-pixel residuals of Eq. 10, Huber/IRLS, forward-mode Jacobian) or 'adam' (first order, track_iters iterations).
+track_method: 'adam'
+# Maximum linearisations (renders with 6 pose tangents) per frame with track_method 'gn'.
+track_gn_iters: 8
+# 'gn' stops when the norm of the pose step [rho (m), theta (rad)] falls below this.
+track_gn_eps: 5.0e-05
+# Initial Levenberg-Marquardt damping mu of (H + mu diag H) delta = -g (adapted per step).
+track_lm_damping: 0.001
+# 'gn' Huber threshold in robust standard deviations (1.4826 x median |r|, re-estimated at each linearisation, per colour / depth term): least squares inside, L1 (the tracking loss) beyond.
+track_huber: 1.345
 # Resolution factor of the tracking renders (1 = full; 0.5 = half width and height; coarse tracking is much cheaper on the CPU).
 track_scale: 1.0
 # Tracking uses the depth term only where rendered opacity exceeds this (MonoGS 0.95).
@@ -105,6 +115,12 @@ insert_fill_holes: true
 insert_alpha: 0.5
 # ... or where |D/alpha - D_obs| exceeds this fraction of D_obs.
 insert_depth_err: 0.1
+# Densify (3DGS clone/split) at each keyframe the Gaussians whose average view-space gradient since the previous keyframe exceeds this (3DGS 2e-4; 0 = off).
+densify_grad: 0.0
+# A densified Gaussian projecting to at most this many pixels in the new keyframe is cloned, a larger one split in two.
+densify_split_px: 2.0
+# At most this many Gaussians cloned or split per keyframe (largest gradients first; 0 = no cap).
+densify_max_new: 0
 # Opacity of new Gaussians (paper: 0.5; opaque seeds render right away).
 init_opacity: 0.95
 # Initial isotropic scale = this * cell size * depth / focal.

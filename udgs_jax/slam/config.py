@@ -31,6 +31,13 @@ DOCS: dict[str, str] = {
     "track_lr_trans": "Adam learning rate of the translation part rho of the pose tangent.",
     "track_lr_rot": "Adam learning rate of the rotation part theta of the pose tangent.",
     "track_lr_exposure": "Adam learning rate of the per-frame affine exposure (a, b): I' = exp(a) I + b.",
+    "track_method": "Tracking optimiser: 'gn' (Levenberg-Marquardt on the per-pixel residuals of Eq. 10, "
+    "Huber/IRLS, forward-mode Jacobian) or 'adam' (first order, track_iters iterations).",
+    "track_gn_iters": "Maximum linearisations (renders with 6 pose tangents) per frame with track_method 'gn'.",
+    "track_gn_eps": "'gn' stops when the norm of the pose step [rho (m), theta (rad)] falls below this.",
+    "track_lm_damping": "Initial Levenberg-Marquardt damping mu of (H + mu diag H) delta = -g (adapted per step).",
+    "track_huber": "'gn' Huber threshold in robust standard deviations (1.4826 x median |r|, re-estimated at each "
+    "linearisation, per colour / depth term): least squares inside, L1 (the tracking loss) beyond.",
     "track_scale": "Resolution factor of the tracking renders (1 = full; 0.5 = half width and height; "
     "coarse tracking is much cheaper on the CPU).",
     "track_alpha_depth": "Tracking uses the depth term only where rendered opacity exceeds this (MonoGS 0.95).",
@@ -80,6 +87,11 @@ DOCS: dict[str, str] = {
     "(far walls beyond the sensor's range, shadows beside silhouettes).",
     "insert_alpha": "Insert where rendered opacity is below this ...",
     "insert_depth_err": "... or where |D/alpha - D_obs| exceeds this fraction of D_obs.",
+    "densify_grad": "Densify (3DGS clone/split, udgs_jax/densify.py) at each keyframe the Gaussians whose "
+    "average view-space gradient since the previous keyframe exceeds this (3DGS 2e-4; 0 = off).",
+    "densify_split_px": "A densified Gaussian projecting to at most this many pixels (std. dev.) in the "
+    "new keyframe is cloned, a larger one split in two.",
+    "densify_max_new": "At most this many Gaussians cloned or split per keyframe (largest gradients first; 0 = no cap).",
     "init_opacity": "Opacity of new Gaussians (paper: 0.5; opaque seeds render right away).",
     "init_scale_mult": "Initial isotropic scale = this * cell size * depth / focal.",
     "prune_min_obs": "Gaussians observed in fewer than this many later frames are pruned (paper: 3) ...",
@@ -109,6 +121,11 @@ class SlamConfig:
     track_lr_trans: float = 0.002
     track_lr_rot: float = 0.003
     track_lr_exposure: float = 0.01
+    track_method: str = "adam"
+    track_gn_iters: int = 8
+    track_gn_eps: float = 5e-5
+    track_lm_damping: float = 1e-3
+    track_huber: float = 1.345
     track_scale: float = 1.0
     track_alpha_depth: float = 0.95
     rgb_grad_mult: float = 1.1
@@ -151,6 +168,9 @@ class SlamConfig:
     insert_fill_holes: bool = True
     insert_alpha: float = 0.5
     insert_depth_err: float = 0.1
+    densify_grad: float = 0.0
+    densify_split_px: float = 2.0
+    densify_max_new: int = 0
     init_opacity: float = 0.95
     init_scale_mult: float = 0.6
     prune_min_obs: int = 3
@@ -171,6 +191,10 @@ class SlamConfig:
             raise ValueError(f"init_pose must be identity or gt, got {self.init_pose!r}")
         if self.window_size < 2:
             raise ValueError("window_size must be >= 2")
+        if self.track_method not in ("gn", "adam"):
+            raise ValueError(f"track_method must be gn or adam, got {self.track_method!r}")
+        if self.track_gn_iters < 1 or not self.track_huber > 0:
+            raise ValueError("track_gn_iters must be >= 1 and track_huber > 0")
         if not 0 < self.track_scale <= 1:
             raise ValueError("track_scale must be in (0, 1]")
         for k in ("track_iters", "init_iters", "map_iters_kf", "map_iters_frame", "final_refine_iters", "capacity", "kf_capacity"):

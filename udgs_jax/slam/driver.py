@@ -20,6 +20,7 @@ import numpy as np
 from udgs_jax import gaussians as G
 from udgs_jax.data.tum import DataError, Frame
 from udgs_jax.geometry import Camera
+from udgs_jax.densify import densify
 from udgs_jax.seeding import insertion_mask, seed_gaussians
 from udgs_jax.slam import keyframes as KF
 from udgs_jax.slam.config import SlamConfig
@@ -143,6 +144,16 @@ class _Mapper:
         self.kf_median_depth: dict[int, float] = {}
         self.window: list[int] = []
         self.n_grow = 0
+        self.densified = 0
+
+    def _edited(self, state: SlamState, gmap: G.GaussianMap, slots: np.ndarray, grown: bool) -> SlamState:
+        """``state`` with an edited map: the optimiser state follows a capacity change and
+        forgets the moments of the rewritten ``slots``."""
+        gopt = state.gauss_opt
+        if grown:
+            self.n_grow += 1
+            gopt = grow_opt_state(gauss_optimizer(self.cfg), gopt, gmap.params())
+        return state.replace(gmap=gmap, gauss_opt=G.reset_rows(gopt, gmap.capacity, slots))
 
     def add_keyframe(self, state: SlamState, fd: FrameData, depth: jnp.ndarray, frame_idx: int,
                      T_cw: np.ndarray, visible: np.ndarray, need: Optional[np.ndarray]) -> tuple[SlamState, int]:
@@ -168,7 +179,17 @@ class _Mapper:
         )
         state = state.replace(kfs=kfs, latest_kf=jnp.asarray(slot, jnp.int32))
 
-        # insertion where the map does not explain the frame
+        # densification where mapping's view-space gradients say the map is under-reconstructed
+        # (statistics accumulated since the previous keyframe), then insertion where the map
+        # does not explain the new frame
+        old_cap = state.gmap.capacity
+        if cfg.densify_grad > 0 and slot > 0:
+            gmap, dinfo, grown = densify(
+                state.gmap, cam, T_cw, np.random.default_rng((cfg.seed, frame_idx)), grad_thresh=cfg.densify_grad,
+                split_px=cfg.densify_split_px, max_new=cfg.densify_max_new, kf_id=slot, frame=frame_idx,
+            )
+            state = self._edited(state, gmap, dinfo.slots, grown)
+            self.densified += dinfo.cloned + dinfo.split
         depth_np = np.asarray(depth)
         dvalid = np.asarray(fd.depth_valid)
         new = seed_gaussians(
@@ -177,13 +198,9 @@ class _Mapper:
             depth_tol=cfg.insert_depth_tol, scale_mult=cfg.init_scale_mult, opacity=cfg.init_opacity,
             fill_holes=cfg.insert_fill_holes,
         )
-        old_cap = state.gmap.capacity
         gmap, slots, grown = G.insert(state.gmap, new, slot, frame_idx)
-        gopt = state.gauss_opt
-        if grown:
-            self.n_grow += 1
-            gopt = grow_opt_state(gauss_optimizer(cfg), gopt, gmap.params())
-        gopt = G.reset_rows(gopt, gmap.capacity, slots)
+        state = self._edited(state, gmap, slots, grown)
+        gmap, gopt = state.gmap, state.gauss_opt
         med = float(np.median(depth_np[dvalid])) if dvalid.any() else 1.0
         # pruning (after the insertion: the new Gaussians are young and safe)
         if slot > 0:
@@ -191,8 +208,8 @@ class _Mapper:
                               min_opacity=cfg.prune_opacity, max_scale=cfg.prune_max_scale * med)
             gmap = G.remove(gmap, pm)
             self.last_pruned = int(pm.sum())
-        state = state.replace(gmap=gmap, gauss_opt=gopt)
-        if grown:
+        state = state.replace(gmap=gmap)
+        if gmap.capacity != old_cap:
             log.info("Gaussian capacity %d -> %d at frame %d (re-jit once)", old_cap, gmap.capacity, frame_idx)
 
         vis = np.flatnonzero(np.asarray(visible)[: old_cap]) if visible is not None else np.zeros(0, np.int64)
@@ -357,6 +374,7 @@ def run(
     stats = {
         "frames": n, "wall_s": wall, "fps": n / wall, "keyframes": len(mapper.kf_frames),
         "gaussians": G.num_active(state.gmap), "capacity": state.gmap.capacity, "grow_events": mapper.n_grow,
+        "densified": mapper.densified,
         "time_track_s": t_track, "time_map_s": t_map, "time_host_s": t_host, "time_depth_s": t_depth,
         "mean_track_iters": n_track_iters / max(n - 1, 1), "diverged_frames": len(diverged),
     }

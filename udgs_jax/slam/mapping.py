@@ -78,22 +78,27 @@ def _iterate(state, n_iters, cam, cfg, key, k_it, views, pose_mask, in_win, forc
     if not cfg.optimize_kf_poses:
         pose_mask = jnp.zeros_like(pose_mask)
 
-    def loss_fn(gp, kp, picks):
+    def loss_fn(gp, kp, picks, offsets):
         gm = activate(g.with_params(gp))
         total = 0.0
+        seen = []
         for v in range(V):
             k = picks[v]
             tau = jnp.concatenate([kp["rho"][k], kp["theta"][k]])
             T = se3_exp(tau) @ kfs.poses[k]
-            out = render(*gm, cam, T)
+            out = render(*gm, cam, T, means2d_offset=offsets[v])
             rgb = kfs.rgb[k].astype(jnp.float32) / 255.0
             total = total + mapping_loss(out, rgb, kfs.depth[k], kfs.depth_valid[k], kfs.rgb_valid[k],
                                          kp["exposure"][k], cfg.lambda_color, cfg.map_alpha_depth,
                                          cfg.map_coverage_weight, cfg.map_ssim_weight)
+            seen.append(out.visible)
         iso = isotropy_loss(gp["log_scales"], active)
-        return total / V + cfg.isotropy_weight * iso
+        return total / V + cfg.isotropy_weight * iso, jnp.stack(seen)
 
-    grad_fn = jax.value_and_grad(loss_fn, argnums=(0, 1))
+    grad_fn = jax.value_and_grad(loss_fn, argnums=(0, 1, 3), has_aux=True)
+    C = g.capacity
+    # 3DGS measures the view-space gradient w.r.t. NDC coordinates: pixels times (W/2, H/2)
+    ndc = jnp.array([0.5 * cam.width, 0.5 * cam.height], jnp.float32)
     logits = jnp.where(view_ok, 0.0, -jnp.inf)
     latest = jnp.where(state.latest_kf >= 0, state.latest_kf, 0)
     m_act = active.astype(jnp.float32)
@@ -101,12 +106,16 @@ def _iterate(state, n_iters, cam, cfg, key, k_it, views, pose_mask, in_win, forc
     m_exp = (in_win & (jnp.arange(in_win.shape[0]) != jnp.argmin(jnp.where(in_win, kfs.frame_index, jnp.iinfo(jnp.int32).max)))).astype(jnp.float32)[:, None]
 
     def body(i, c):
-        gp, kp, go, ko, _ = c
+        gp, kp, go, ko, _, gsum, gcnt = c
         ki = jax.random.fold_in(k_it, i)
         picks = views[jax.random.categorical(ki, logits, shape=(V,))]
         if force_latest:
             picks = picks.at[0].set(latest)
-        loss, (gg, kg) = grad_fn(gp, kp, picks)
+        (loss, seen), (gg, kg, go2d) = grad_fn(gp, kp, picks, jnp.zeros((V, C, 2), jnp.float32))
+        # per-view gradient of that view's own loss (the total averages V views)
+        g2d = jnp.linalg.norm(jnp.where(jnp.isfinite(go2d), go2d, 0.0) * (V * ndc), axis=-1)  # [V, C]
+        gsum = gsum + jnp.sum(jnp.where(seen, g2d, 0.0), 0)
+        gcnt = gcnt + jnp.sum(seen, 0).astype(jnp.float32)
         # a degenerate Gaussian (e.g. at the camera centre) can give a non-finite gradient:
         # zero it rather than let one NaN poison the map and every later pose
         finite = lambda t: jax.tree.map(lambda x: jnp.where(jnp.isfinite(x), x, 0.0), t)
@@ -115,16 +124,17 @@ def _iterate(state, n_iters, cam, cfg, key, k_it, views, pose_mask, in_win, forc
         gu = {k: u * (m_act if u.ndim == 1 else m_act[:, None]) for k, u in gu.items()}
         ku, ko = kopt.update(kg, ko, kp)
         ku = {"rho": ku["rho"] * m_pose, "theta": ku["theta"] * m_pose, "exposure": ku["exposure"] * m_exp}
-        return optax.apply_updates(gp, gu), optax.apply_updates(kp, ku), go, ko, loss
+        return optax.apply_updates(gp, gu), optax.apply_updates(kp, ku), go, ko, loss, gsum, gcnt
 
-    c0 = (g.params(), kf_params(kfs), state.gauss_opt, state.kf_opt, jnp.asarray(0.0, jnp.float32))
-    gp, kp, go, ko, loss = jax.lax.fori_loop(0, n_iters, body, c0)
+    c0 = (g.params(), kf_params(kfs), state.gauss_opt, state.kf_opt, jnp.asarray(0.0, jnp.float32),
+          g.grad2d_sum, g.grad2d_count)
+    gp, kp, go, ko, loss, gsum, gcnt = jax.lax.fori_loop(0, n_iters, body, c0)
     tau = jnp.concatenate([kp["rho"], kp["theta"]], -1)
     from udgs_jax.slam.tracking import orthonormalize
 
     poses = orthonormalize(se3_exp(tau) @ kfs.poses)
     new_state = state.replace(
-        gmap=g.with_params(gp),
+        gmap=g.with_params(gp).replace(grad2d_sum=gsum, grad2d_count=gcnt),
         kfs=kfs.replace(poses=poses, exposure=kp["exposure"]),
         gauss_opt=go,
         kf_opt=ko,

@@ -6,7 +6,7 @@
 """
 from __future__ import annotations
 
-from typing import Callable
+from typing import Callable, Optional
 
 import jax
 import jax.numpy as jnp
@@ -52,6 +52,7 @@ def render(
     cam: Camera,
     T_cw: jnp.ndarray,
     *,
+    means2d_offset: Optional[jnp.ndarray] = None,
     rasterizer: Callable[..., Raster] = rasterize,
 ) -> RenderOutput:
     """Render colour, depth and opacity of a set of 3D Gaussians.
@@ -64,6 +65,9 @@ def render(
         opacities: ``[N]`` in ``[0, 1]`` (activations belong to the caller).
         cam: static :class:`~udgs_jax.geometry.Camera`.
         T_cw: ``[4, 4]`` world-to-camera pose.
+        means2d_offset: optional ``[N, 2]`` added to the projected centres (pass zeros):
+            its gradient is the view-space positional gradient that 3DGS densification
+            accumulates (``d loss / d means2d`` in pixels).
         rasterizer: the tile stage; the FFI kernel by default, ``rasterize_reference`` for
             the dense reference.
 
@@ -80,8 +84,9 @@ def render(
     )
     proj = project(means, scales, quats, opacities, cam, T_cw)
     features = jnp.concatenate([colors, proj.depths[:, None]], axis=-1)
+    means2d = proj.means2d if means2d_offset is None else proj.means2d + jnp.asarray(means2d_offset, dt)
     raster = rasterizer(
-        proj.means2d, proj.conics, opacities, features, jax.lax.stop_gradient(proj.depths), proj.rects,
+        means2d, proj.conics, opacities, features, jax.lax.stop_gradient(proj.depths), proj.rects,
         cam.width, cam.height,
     )
     n_touched = jax.lax.stop_gradient(raster.n_touched)
