@@ -208,6 +208,9 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--help-config", action="store_true", help="list every config key and exit")
     p.add_argument("--no-progress", action="store_true")
+    from udgs_jax.viz import add_viewer_args, viewer_from_args
+
+    add_viewer_args(p)
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     logging.getLogger("jax").setLevel(logging.WARNING)
@@ -218,6 +221,7 @@ def main(argv=None) -> int:
         print(describe())
         return 0
     from udgs_jax.data.tum import DataError, open_sequence, resolve_sequence
+    from udgs_jax.data.dataset import open_dataset  # TUM, or a Replica scene (room0, ...) by its layout
     from udgs_jax.data.trajectory import Trajectory, write_tum_trajectory
     from udgs_jax.depth import make_depth_source
     from udgs_jax import gaussians as G
@@ -236,7 +240,7 @@ def main(argv=None) -> int:
         print(f"config error: {e}", file=sys.stderr)
         return 2
     try:
-        seq = open_sequence(args.seq, args.data, stride=args.stride, max_frames=args.max_frames, scale=args.scale)
+        seq = open_dataset(args.seq, args.data, stride=args.stride, max_frames=args.max_frames, scale=args.scale)
     except DataError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -247,13 +251,16 @@ def main(argv=None) -> int:
     if depth_name != "sensor":
         src = make_depth_source(depth_name, cache_dir=REPO / ".cache" / "depth", sequence_key=f"{seq.name}_s{args.scale}")
         depth_fn = lambda fr: src.predict_frame(fr).depth
+    viewer = viewer_from_args(args, seq.name)  # --rerun / --rerun-save: the live view
     t0 = time.perf_counter()
     try:
-        res = run(seq, cfg, depth_fn)
+        res = run(seq, cfg, depth_fn, on_view=viewer.on_view if viewer else None)
     except (SlamError, DataError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
     wall = time.perf_counter() - t0
+    if viewer:
+        viewer.finish(res)
 
     write_tum_trajectory(out / "trajectory.txt", Trajectory(res.timestamps, res.poses_c2w))
     kf = res.kf_frames

@@ -1,4 +1,4 @@
-"""Input data: TUM RGB-D sequences and TUM-format trajectories."""
+"""Input data: TUM RGB-D sequences, Replica scenes, your own video / images; TUM-format trajectories."""
 from udgs_jax.data.trajectory import (
     Trajectory,
     TrajectoryError,
@@ -27,5 +27,24 @@ from udgs_jax.data.tum import (
     sequence_family,
     shared_dir,
 )
+from udgs_jax.data.replica import (
+    REPLICA_CAMERA,
+    REPLICA_DEPTH_SCALE,
+    REPLICA_SCENES,
+    ReplicaSequence,
+    open_replica,
+    read_replica_trajectory,
+    resolve_replica,
+    write_replica_trajectory,
+)
+from udgs_jax.data.video import (
+    ImageFolderSequence,
+    Intrinsics,
+    VideoSequence,
+    fov_intrinsics,
+    open_rgb,
+    read_calibration,
+)
+from udgs_jax.data.dataset import dataset_kind, open_dataset
 
 __all__ = [name for name in dir() if not name.startswith("_")]

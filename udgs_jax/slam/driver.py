@@ -77,6 +77,31 @@ class SlamResult:
         return render_view(self.gmap, jnp.asarray(np.linalg.inv(pose_c2w), jnp.float32), self.camera)
 
 
+@dataclasses.dataclass(frozen=True, eq=False)
+class FrameView:
+    """A read-only look at the run just after frame ``index``, for live viewers
+    (``run(on_view=...)``); nothing in it is copied unless asked for.
+
+    index: frame number in the run; frame: the input :class:`Frame`; data: the
+    :class:`FrameData` it was tracked (and, at a keyframe, mapped) with (rgb float [H, W, 3],
+    depth float32 [H, W] m, depth_valid, rgb_valid); pose_c2w: float64 [4, 4] its pose;
+    info: the dict ``on_frame`` gets; state: the :class:`SlamState` after the frame (map,
+    keyframes); camera.
+    """
+
+    index: int
+    frame: Frame
+    data: FrameData
+    pose_c2w: np.ndarray
+    info: dict
+    state: SlamState
+    camera: Camera
+
+    def render(self):
+        """The current map rendered at the frame's pose (a RenderOutput; one extra render)."""
+        return render_view(self.state.gmap, jnp.asarray(_inv(self.pose_c2w), jnp.float32), self.camera)
+
+
 def _frame_name(frame: Frame) -> str:
     return f"frame {frame.index}" + (f" ({frame.rgb_path})" if frame.rgb_path else "")
 
@@ -232,6 +257,7 @@ def run(
     *,
     total: Optional[int] = None,
     on_frame: Optional[Callable[[int, dict], None]] = None,
+    on_view: Optional[Callable[[FrameView], None]] = None,
 ) -> SlamResult:
     """Run UDGS-SLAM over ``frames``.
 
@@ -241,6 +267,8 @@ def run(
         depth_fn: ``frame -> depth [H, W]`` (e.g. a depth network); ``frame.depth`` if None.
         total: number of frames, for the progress bar.
         on_frame: optional ``callback(index, info_dict)`` after each frame.
+        on_view: optional ``callback(FrameView)`` after each frame (live viewers: the frame,
+            its pose, the state; :meth:`FrameView.render` renders the map there).
     Raises:
         SlamError: missing/NaN/empty depth (naming the frame), or tracking that diverged in
             five consecutive frames. A single diverged frame is flagged in
@@ -350,6 +378,8 @@ def run(
         infos.append(info_d)
         if on_frame is not None:
             on_frame(i, info_d)
+        if on_view is not None:
+            on_view(FrameView(i, frame, fd, tracked[-1], info_d, state, cam))
         if pbar is not None:
             el = time.perf_counter() - t_start
             pbar.set_postfix(fps=f"{(i + 1) / el:.2f}", kf=len(mapper.kf_frames), gauss=G.num_active(state.gmap))
