@@ -15,7 +15,7 @@ min_depth: 0.1
 max_depth: 10.0
 # Align each depth prediction to the map before use (beyond the paper): 'none', 'scale' (robust median ratio) or 'scale_shift' (scale, then least-squares shift on inliers).
 align_depth: 'none'
-# Maximum Adam iterations per frame in tracking (0 disables tracking: constant velocity only).
+# Maximum Adam iterations per frame in tracking (0 disables tracking with either method: constant velocity only).
 track_iters: 40
 # Minimum tracking iterations before the early stop may trigger.
 track_min_iters: 5
@@ -32,11 +32,13 @@ track_method: 'adam'
 # Maximum linearisations (renders with 6 pose tangents) per frame with track_method 'gn'.
 track_gn_iters: 8
 # 'gn' stops when the norm of the pose step [rho (m), theta (rad)] falls below this.
-track_gn_eps: 5.0e-05
+track_gn_eps: 0.0001
+# ... or when an accepted step lowers the robust cost by less than this fraction.
+track_gn_rtol: 0.0001
 # Initial Levenberg-Marquardt damping mu of (H + mu diag H) delta = -g (adapted per step).
 track_lm_damping: 0.001
 # 'gn' Huber threshold in robust standard deviations (1.4826 x median |r|, re-estimated at each linearisation, per colour / depth term): least squares inside, L1 (the tracking loss) beyond.
-track_huber: 1.345
+track_huber: 3.0
 # Resolution factor of the tracking renders (1 = full; 0.5 = half width and height; coarse tracking is much cheaper on the CPU).
 track_scale: 1.0
 # Tracking uses the depth term only where rendered opacity exceeds this (MonoGS 0.95).
@@ -75,6 +77,10 @@ final_refine_iters: 0
 map_views_per_iter: 2
 # Always include the newest keyframe in each mapping iteration.
 map_latest_view: true
+# Clip the stored colours to [0, 1] after every mapping step (a colour pushed past the clip at activation has no gradient: a stuck sparkle).
+map_project_colors: false
+# Mapping's Adam updates only the Gaussians rendered in the iteration (their moments too), as gsplat's sparse Adam.
+map_sparse_adam: false
 # Adam learning rate of the Gaussian means (metres).
 lr_means: 0.0005
 # Adam learning rate of the log scales.
@@ -135,6 +141,8 @@ prune_opacity: 0.05
 prune_max_scale: 0.1
 # 'identity' or 'gt': the first pose (paper Sec. 4.4).
 init_pose: 'identity'
+# Study tool, never a SLAM result: replace every tracked pose by the ground truth (measures the map apart from the tracker).
+oracle_poses: false
 # PRNG seed (mapping view sampling).
 seed: 0
 # Show a progress bar.

@@ -25,7 +25,8 @@ DOCS: dict[str, str] = {
     "align_depth": "Align each depth prediction to the map before use (beyond the paper): "
     "'none', 'scale' (robust median ratio) or 'scale_shift' (scale, then least-squares shift on inliers).",
     # -- tracking -----------------------------------------------------------------------
-    "track_iters": "Maximum Adam iterations per frame in tracking (0 disables tracking: constant velocity only).",
+    "track_iters": "Maximum Adam iterations per frame in tracking (0 disables tracking with either method: "
+    "constant velocity only).",
     "track_min_iters": "Minimum tracking iterations before the early stop may trigger.",
     "track_stop_eps": "Early stop when the norm of the pose-tangent update falls below this.",
     "track_lr_trans": "Adam learning rate of the translation part rho of the pose tangent.",
@@ -35,6 +36,7 @@ DOCS: dict[str, str] = {
     "Huber/IRLS, forward-mode Jacobian) or 'adam' (first order, track_iters iterations).",
     "track_gn_iters": "Maximum linearisations (renders with 6 pose tangents) per frame with track_method 'gn'.",
     "track_gn_eps": "'gn' stops when the norm of the pose step [rho (m), theta (rad)] falls below this.",
+    "track_gn_rtol": "... or when an accepted step lowers the robust cost by less than this fraction.",
     "track_lm_damping": "Initial Levenberg-Marquardt damping mu of (H + mu diag H) delta = -g (adapted per step).",
     "track_huber": "'gn' Huber threshold in robust standard deviations (1.4826 x median |r|, re-estimated at each "
     "linearisation, per colour / depth term): least squares inside, L1 (the tracking loss) beyond.",
@@ -62,6 +64,10 @@ DOCS: dict[str, str] = {
     "map_views_per_iter": "Keyframes rendered per mapping iteration, sampled from W = W_k u W_r "
     "(a stochastic estimate of the sum in Eq. 11).",
     "map_latest_view": "Always include the newest keyframe in each mapping iteration.",
+    "map_project_colors": "Clip the stored colours to [0, 1] after every mapping step (projected gradient): "
+    "a colour pushed past the activation's clip has no gradient and stays a stuck sparkle.",
+    "map_sparse_adam": "Mapping's Adam updates only the Gaussians rendered in the iteration (their moments too), "
+    "as gsplat's sparse Adam; else every Gaussian moves on its stale momentum.",
     "lr_means": "Adam learning rate of the Gaussian means (metres).",
     "lr_scales": "Adam learning rate of the log scales.",
     "lr_quats": "Adam learning rate of the rotation quaternions.",
@@ -100,6 +106,8 @@ DOCS: dict[str, str] = {
     "prune_max_scale": "Prune Gaussians whose largest scale exceeds this fraction of the median depth (huge).",
     # -- run ----------------------------------------------------------------------------
     "init_pose": "'identity' or 'gt': the first pose (paper Sec. 4.4).",
+    "oracle_poses": "Study tool, never a SLAM result: replace every tracked pose by the ground truth, "
+    "to measure the map apart from the tracker.",
     "seed": "PRNG seed (mapping view sampling).",
     "progress": "Show a progress bar.",
 }
@@ -123,9 +131,10 @@ class SlamConfig:
     track_lr_exposure: float = 0.01
     track_method: str = "adam"
     track_gn_iters: int = 8
-    track_gn_eps: float = 5e-5
+    track_gn_eps: float = 1e-4
+    track_gn_rtol: float = 1e-4
     track_lm_damping: float = 1e-3
-    track_huber: float = 1.345
+    track_huber: float = 3.0
     track_scale: float = 1.0
     track_alpha_depth: float = 0.95
     rgb_grad_mult: float = 1.1
@@ -147,6 +156,8 @@ class SlamConfig:
     final_refine_iters: int = 0
     map_views_per_iter: int = 2
     map_latest_view: bool = True
+    map_project_colors: bool = False
+    map_sparse_adam: bool = False
     lr_means: float = 0.0005
     lr_scales: float = 0.005
     lr_quats: float = 0.001
@@ -179,6 +190,7 @@ class SlamConfig:
     prune_max_scale: float = 0.1
 
     init_pose: str = "identity"
+    oracle_poses: bool = False
     seed: int = 0
     progress: bool = True
 

@@ -250,6 +250,29 @@ class _Mapper:
         return state, len(new["means"])
 
 
+class _OraclePoses:
+    """A study tool (``oracle_poses``): replace each tracked pose by the ground truth, so that
+    the map can be measured apart from the tracker. The ground-truth world is tied to the
+    map's world at the first frame that has a ground-truth pose; frames before it (and any
+    without ground truth) keep their tracked pose. Never a result of the SLAM system."""
+
+    def __init__(self):
+        self.M: Optional[np.ndarray] = None  # ground-truth world -> map world
+
+    def apply(self, state: SlamState, info, frame: Frame, cam: Camera, T_prev):
+        if frame.pose_c2w is None:
+            return state, info
+        G_wc = np.asarray(frame.pose_c2w, np.float64)
+        if self.M is None:
+            self.M = _inv(np.asarray(info.pose, np.float64)) @ _inv(G_wc)
+        T = jnp.asarray(_inv(self.M @ G_wc), jnp.float32)
+        out = render_view(state.gmap, T, cam)
+        state = state.replace(pose=T, velocity=jnp.asarray(np.asarray(T) @ _inv(np.asarray(T_prev)), jnp.float32))
+        info = info._replace(pose=T, visible=out.visible & state.gmap.active, alpha=out.alpha,
+                             depth_render=out.depth, color_render=out.color)
+        return state, info
+
+
 def run(
     frames: Iterable[Frame],
     config: Optional[SlamConfig] = None,
@@ -290,6 +313,7 @@ def run(
     n_track_iters = 0
     consecutive_bad = 0
     last_kf_frame = 0
+    oracle = _OraclePoses()
     t_start = time.perf_counter()
     for i, frame in enumerate(frames):
         t0 = time.perf_counter()
@@ -322,6 +346,8 @@ def run(
         else:
             prev = state
             state, info = track_step(state, fd, cam, cfg)
+            if cfg.oracle_poses:
+                state, info = oracle.apply(state, info, frame, cam, prev.pose)
             info = jax.device_get(info)
             t_track += time.perf_counter() - t0
             t0 = time.perf_counter()
