@@ -91,7 +91,7 @@ def test_open_dataset_picks_by_layout(scene, shared_dir):
     assert isinstance(open_dataset(folder, camera=seq.camera), ReplicaSequence)
     tum = open_dataset("fr1_xyz", shared_dir / "data" / "tum", max_frames=2)
     assert isinstance(tum, TumSequence)
-    with pytest.raises(DataError, match="not a dataset folder"):
+    with pytest.raises(DataError, match="'no_such_thing'.* not found in: .*nor is it a Replica scene"):
         open_dataset("no_such_thing")
 
 

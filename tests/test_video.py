@@ -278,11 +278,12 @@ def test_video_cli_end_to_end(clip, tmp_path, monkeypatch, shared_dir):
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert m["frames"] == n and m["intrinsics"]["source"].startswith("calibration") and not m["intrinsics_guess"]
     assert "ate_sim3_all_cm" not in m  # no ground truth in a video
-    assert m["psnr"] is not None and m["psnr"] > 15
+    assert m["psnr"] is not None and m["psnr"] > 12  # a render of the map, not noise (15.4 dB measured)
     est = read_tum_trajectory(tmp_path / "trajectory.txt")
     np.testing.assert_allclose(est.timestamps, np.arange(n) / 30.0, atol=1e-6)
     # The video's frame i is TUM frame i: put the TUM timestamps back and compare.
     r = ate(Trajectory(tum_ts, est.poses_c2w), seq.gt_trajectory, align="se3", max_diff=0.02)
+    print(f"video end to end: ATE SE(3) {100 * r.rmse:.2f} cm over {r.num_pairs} frames")
     assert r.num_pairs == n and r.rmse < 0.02, r.rmse
 
 

@@ -37,10 +37,15 @@ def dataset_kind(name_or_path: PathLike, data_dir: Optional[PathLike] = None) ->
         return "tum"
     if p.name in REPLICA_SCENES:
         return "replica"
-    raise DataError(
-        f"{s!r}: not a dataset folder (TUM: rgb.txt; Replica: traj.txt + results/), a video or an image folder, "
-        f"nor a known name (TUM: {', '.join(sorted(SEQUENCES))}; Replica: {', '.join(REPLICA_SCENES)})"
-    )
+    # Unknown: the TUM resolver's message (where it looked, the known names), plus the rest.
+    try:
+        resolve_sequence(name_or_path, data_dir)
+    except DataError as e:
+        raise DataError(
+            f"{e}; nor is it a Replica scene ({', '.join(REPLICA_SCENES)}; traj.txt + results/), a video file or "
+            "an image folder"
+        ) from None
+    return "tum"
 
 
 def open_dataset(name_or_path: PathLike, data_dir: Optional[PathLike] = None, **kwargs):
