@@ -434,8 +434,8 @@ def write_results(meta: dict, rows: list[dict], results: Path, executor: str, wa
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m experiments.grid", description=__doc__.split("\n")[0],
-                                epilog="See the module docstring for the grid file.")
+    p = argparse.ArgumentParser(prog="python -m experiments.grid", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("grid", type=Path, help="grid file (YAML)")
     p.add_argument("--address", default=None, help="Ray cluster to join ('auto', or ray://HOST:10001); default: local")
     p.add_argument("--sequential", action="store_true", help="run one after another in this process, without Ray")

@@ -121,3 +121,33 @@ def test_malformed_inputs(scene, tmp_path):
         ReplicaSequence(bad, camera=seq.camera)
     with pytest.raises(DataError, match="Replica scene folder not found"):
         ReplicaSequence(tmp_path / "nope")
+
+
+def test_download_unpacks_the_archive_layout(tmp_path, scene):
+    """experiments.download --dataset replica, past the network: an archive already there
+    (a small zip in the NICE-SLAM layout, Replica/<scene>/...) is unpacked and checked."""
+    import zipfile
+
+    from experiments.download import download_replica, main
+    from udgs_jax.data.replica import REPLICA_SCENES
+
+    folder, seq, _ = scene
+    data = tmp_path / "data"
+    data.mkdir()
+    with zipfile.ZipFile(data / "Replica.zip", "w") as z:
+        for s in REPLICA_SCENES:
+            z.write(folder / "traj.txt", f"Replica/{s}/traj.txt")
+            for name in ("frame000000.jpg", "frame000001.jpg", "depth000000.png", "depth000001.png"):
+                z.write(folder / "results" / name, f"Replica/{s}/results/{name}")
+    out = download_replica(data)
+    assert out == data / "Replica" and not (data / "Replica.zip").exists()
+    r = open_dataset("office2", data, camera=seq.camera)
+    assert isinstance(r, ReplicaSequence) and len(r) == 2
+    assert main(["--dataset", "replica", "--data", str(data)]) == 0  # already there: nothing fetched
+    with zipfile.ZipFile(data / "Replica.zip", "w") as z:
+        z.writestr("../evil.txt", "x")
+    import shutil
+
+    shutil.rmtree(data / "Replica")
+    with pytest.raises(SystemExit, match="would unpack outside"):
+        download_replica(data)
