@@ -220,7 +220,7 @@ def main(argv=None) -> int:
     if args.help_config:
         print(describe())
         return 0
-    from udgs_jax.data.tum import DataError, open_sequence, resolve_sequence
+    from udgs_jax.data.tum import DataError, resolve_sequence
     from udgs_jax.data.dataset import open_dataset  # TUM, or a Replica scene (room0, ...) by its layout
     from udgs_jax.data.trajectory import Trajectory, write_tum_trajectory
     from udgs_jax.depth import make_depth_source

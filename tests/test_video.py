@@ -15,7 +15,6 @@ from udgs_jax.data.trajectory import Trajectory, read_tum_trajectory
 from udgs_jax.data.tum import DataError, open_sequence
 from udgs_jax.data.video import (
     ImageFolderSequence,
-    Intrinsics,
     VideoSequence,
     fov_intrinsics,
     open_rgb,
