@@ -33,15 +33,15 @@ from udgs_jax.splatting import render_reference
 TUM_FR3 = Camera(535.4, 539.2, 320.1, 247.6, 640, 480)
 
 
-def make_scene(n: int, cam: Camera, seed: int = 0):
-    """``n`` small Gaussians spread over the view of ``cam``; float32 arrays."""
+def make_scene(n: int, cam: Camera, seed: int = 0, sigma_px: tuple = (1.0, 2.5)):
+    """``n`` Gaussians spread over the view of ``cam``, ``sigma_px`` pixels in size; float32."""
     rng = np.random.default_rng(seed)
     z = rng.uniform(1.5, 4.0, n)
     u = rng.uniform(0, cam.width, n)
     v = rng.uniform(0, cam.height, n)
     x = (u - cam.cx) * z / cam.fx
     y = (v - cam.cy) * z / cam.fy
-    sigma_px = rng.uniform(1.0, 2.5, (n, 1))
+    sigma_px = rng.uniform(*sigma_px, (n, 1))
     scales = sigma_px * z[:, None] / cam.fx * rng.uniform(0.7, 1.3, (n, 3))
     quats = rng.normal(size=(n, 4))
     colors = rng.uniform(0, 1, (n, 3))

@@ -21,21 +21,40 @@
 //
 // Exact culling inside a tile: a pixel can only reach alpha >= 1/255 inside the ellipse
 // d^T conic d <= 2 log(255 o) (alpha = o exp(-d^T conic d / 2)). Each Gaussian is
-// evaluated only on the pixels of that ellipse (row by row, with 0.01 px of slack for
-// rounding) that lie in the tile, which gives the same image as evaluating all 256
-// pixels, several times faster for small splats.
+// evaluated only on the rows of that ellipse that lie in the tile, and on each row only the
+// pixels of its span (with 0.01 px of slack for rounding) are updated, which gives the
+// same image as evaluating all 256 pixels.
+//
+// SIMD: for a given Gaussian the pixels of a tile row are independent in all three passes
+// (the order dependence is along the Gaussian list, per pixel), so each pass works on a
+// whole tile row (16 pixels) as one vector, with the span and the per-pixel conditions
+// (open, stopped, last contributor) as lane masks and selects instead of branches. The
+// vectors are GCC/Clang generic vectors: the compiler lowers one 16-lane vector to one
+// AVX-512 register, two AVX2 or four SSE2/NEON ones, so the same source builds for any
+// x86-64 or aarch64 (-march=native, the default, picks the builder's own SIMD).
+//
+// Threads: tiles are handed out dynamically to XLA's intra-op thread pool (the handler's
+// ffi::ThreadPool context) plus the calling thread. The backward stays bit-for-bit
+// deterministic whatever the thread count or schedule: each (tile, Gaussian) pair writes its
+// partial gradients to its own slot, and a second pass sums the slots of each Gaussian in
+// tile order.
 //
 // The number of tile intersections is data dependent; the CPU allocates it freely inside
-// the handler. The forward pass returns the depth order of the Gaussians as a residual so
-// that the backward and JVP passes rebuild the tile lists in O(intersections) without sorting.
+// the handler, in scratch buffers kept between calls. The forward pass returns the depth
+// order of the Gaussians as a residual so that the backward and JVP passes rebuild the
+// tile lists in O(intersections) without sorting.
 
 #include <algorithm>
 #include <atomic>
 #include <cmath>
+#include <condition_variable>
+#include <functional>
 #include <cstdint>
 #include <cstdlib>
 #include <cstring>
 #include <limits>
+#include <memory>
+#include <mutex>
 #include <numeric>
 #include <string>
 #include <thread>
@@ -55,48 +74,270 @@ constexpr int kTilePixels = kTile * kTile;
 // Bumped whenever the FFI signature changes; checked from Python to catch stale builds.
 extern "C" int udgs_rasterizer_abi_version() { return 4; }
 
-int NumThreads() {
+// ---------------------------------------------------------------------------------------
+// Threads
+
+// UDGS_NUM_THREADS caps the number of threads a call uses (read on every call, so tests
+// can vary it); 0 or unset means all that are available.
+int ThreadCap() {
   if (const char* env = std::getenv("UDGS_NUM_THREADS")) {
     int n = std::atoi(env);
     if (n > 0) return n;
   }
-  unsigned hc = std::thread::hardware_concurrency();
-  return hc == 0 ? 1 : static_cast<int>(hc);
+  return std::numeric_limits<int>::max();
 }
 
-// Runs fn(worker, item) for item in [0, n) on up to max_workers threads. Items are handed
-// out dynamically (tiles differ a lot in cost) unless `interleaved`: then worker w takes
-// items w, w + workers, ... in order, so that what each worker accumulates, and hence
-// the floating-point sums of the backward pass, are the same on every run.
-template <typename Fn>
-void ParallelFor(int64_t n, int max_workers, Fn&& fn, bool interleaved = false) {
-  int workers = static_cast<int>(std::min<int64_t>(std::max(1, max_workers), std::max<int64_t>(n, 1)));
-  if (workers <= 1) {
-    for (int64_t i = 0; i < n; ++i) fn(0, i);
-    return;
+// Runs fn(worker, item) for item in [0, n), items handed out dynamically (tiles differ a
+// lot in cost), worker in [0, threads()) naming per-thread scratch. On XLA's intra-op pool
+// when the handler has one, else on threads started for the call (standalone use).
+//
+// The calling thread takes items too, and waits only for the items to be done, never for
+// a pool task to start: if the pool is busy (XLA runs other work on it, or this handler is
+// itself on a pool thread) the caller does all the work, and a task that starts late finds
+// no item left and returns without touching the caller's (by then gone) state, which is
+// why that state lives in a shared_ptr.
+class Pool {
+ public:
+  Pool() = default;
+  explicit Pool(ffi::ThreadPool* xla) : xla_(xla) {}
+
+  int threads() const {
+    int64_t t = xla_ ? xla_->num_threads() : static_cast<int64_t>(std::thread::hardware_concurrency());
+    t = std::min<int64_t>(std::max<int64_t>(t, 1), ThreadCap());
+    return static_cast<int>(t);
   }
-  std::atomic<int64_t> next{0};
-  auto body = [&](int w) {
-    if (interleaved) {
-      for (int64_t i = w; i < n; i += workers) fn(w, i);
+
+  template <typename Fn>
+  void For(int64_t n, Fn&& fn) const {
+    const int workers = static_cast<int>(std::min<int64_t>(threads(), n));
+    if (workers <= 1) {
+      for (int64_t i = 0; i < n; ++i) fn(0, i);
       return;
     }
-    for (;;) {
-      int64_t i = next.fetch_add(1, std::memory_order_relaxed);
-      if (i >= n) break;
-      fn(w, i);
+    struct State {
+      std::atomic<int64_t> next{0}, done{0};
+      std::atomic<int> worker{1};
+      int64_t n = 0;
+      std::function<void(int, int64_t)> fn;
+      std::mutex mu;
+      std::condition_variable cv;
+    };
+    auto st = std::make_shared<State>();
+    st->n = n;
+    st->fn = [&fn](int w, int64_t i) { fn(w, i); };
+    auto body = [](State& s, int w) {
+      int64_t mine = 0;
+      for (int64_t i; (i = s.next.fetch_add(1)) < s.n; ++mine) s.fn(w, i);
+      if (mine > 0 && s.done.fetch_add(mine) + mine == s.n) {
+        { std::lock_guard<std::mutex> lock(s.mu); }
+        s.cv.notify_all();
+      }
+    };
+    std::vector<std::thread> spawned;
+    for (int w = 1; w < workers; ++w) {
+      if (xla_) {
+        xla_->Schedule([st, body] { body(*st, st->worker.fetch_add(1)); });
+      } else {
+        spawned.emplace_back([st, body] { body(*st, st->worker.fetch_add(1)); });
+      }
     }
-  };
-  std::vector<std::thread> pool;
-  pool.reserve(workers - 1);
-  for (int w = 1; w < workers; ++w) pool.emplace_back(body, w);
-  body(0);
-  for (auto& t : pool) t.join();
+    body(*st, 0);
+    {
+      std::unique_lock<std::mutex> lock(st->mu);
+      st->cv.wait(lock, [&] { return st->done.load() == n; });
+    }
+    for (auto& t : spawned) t.join();
+  }
+
+ private:
+  ffi::ThreadPool* xla_ = nullptr;
+};
+
+// ---------------------------------------------------------------------------------------
+// Scratch memory kept between calls: the buffers of the sort, the tile lists, the splats
+// and the per-intersection gradients are several MB for a 640x480 frame, and fresh ones
+// cost page faults and zeroing on every call. A call takes a Scratch from a free list (so
+// concurrent calls each get their own) and gives it back at the end; buffers only grow.
+
+template <typename X>
+X* Grow(std::vector<X>& v, size_t count) {
+  if (v.size() < count) v.resize(count);
+  return v.data();
 }
+
+struct Scratch {
+  std::vector<uint64_t> keys, keys2;
+  std::vector<int32_t> idx, idx2;
+  std::vector<int64_t> offsets, fill, gstart;
+  std::vector<int32_t> ids;
+  std::vector<int64_t> gslot;
+  std::vector<unsigned char> splats;  // Splat<T>[n], T float or double
+  std::vector<unsigned char> slots;   // backward: T[intersections][6 + F]; JVP: T[n][K][6 + F]
+  std::vector<std::vector<unsigned char>> tile;  // per worker tile state (generic F, JVP)
+};
+
+class ScratchLease {
+ public:
+  ScratchLease() {
+    std::lock_guard<std::mutex> lock(mu());
+    auto& fl = free_list();
+    if (!fl.empty()) {
+      s_ = std::move(fl.back());
+      fl.pop_back();
+    } else {
+      s_ = std::make_unique<Scratch>();
+    }
+  }
+  ~ScratchLease() {
+    std::lock_guard<std::mutex> lock(mu());
+    free_list().push_back(std::move(s_));
+  }
+  Scratch* operator->() { return s_.get(); }
+  Scratch& operator*() { return *s_; }
+
+ private:
+  static std::mutex& mu() {
+    static std::mutex m;
+    return m;
+  }
+  static std::vector<std::unique_ptr<Scratch>>& free_list() {
+    static auto* fl = new std::vector<std::unique_ptr<Scratch>>();  // never destroyed: no exit-order issues
+    return *fl;
+  }
+  std::unique_ptr<Scratch> s_;
+};
+
+template <typename X>
+X* GrowAs(std::vector<unsigned char>& v, size_t count) {
+  static_assert(std::is_trivially_copyable_v<X>);
+  return reinterpret_cast<X*>(Grow(v, count * sizeof(X) + alignof(std::max_align_t)));
+}
+
+// Per-worker tile state, aligned for the row vectors.
+template <typename X>
+X* WorkerBuffer(Scratch& s, int worker, size_t count) {
+  unsigned char* p = Grow(s.tile[worker], count * sizeof(X) + 64);
+  return reinterpret_cast<X*>((reinterpret_cast<uintptr_t>(p) + 63) & ~uintptr_t(63));
+}
+
+// ---------------------------------------------------------------------------------------
+// Pixel-window vectors
+//
+// A splat's row inside a tile is a span of at most 16 pixels, usually fewer than 8 for
+// the few-pixel splats of a SLAM map, so the passes work on 8-pixel windows: one window
+// placed over the span when it fits in 8 pixels, else the two halves of the tile row.
+
+constexpr int kLanes = 8;
+typedef float f32x8 __attribute__((vector_size(32)));
+typedef int32_t i32x8 __attribute__((vector_size(32)));
+typedef double f64x8 __attribute__((vector_size(64)));
+typedef int64_t i64x8 __attribute__((vector_size(64)));
+
+template <typename T>
+struct Lanes;
+template <>
+struct Lanes<float> {
+  using V = f32x8;    // one value per pixel of a window
+  using M = i32x8;    // lane masks (-1 / 0) and small integers of the same width
+  using MI = int32_t;
+};
+template <>
+struct Lanes<double> {
+  using V = f64x8;
+  using M = i64x8;
+  using MI = int64_t;
+};
+
+template <typename Vec, typename E>
+inline Vec Bcast(E e) {
+  Vec v = {};
+  return v + e;
+}
+
+template <typename Vec>
+inline Vec LaneIndex() {
+  return Vec{0, 1, 2, 3, 4, 5, 6, 7};
+}
+
+// Unaligned window loads and stores of the tile state (memcpy compiles to one move).
+template <typename Vec, typename E>
+inline Vec Load(const E* p) {
+  Vec v;
+  std::memcpy(&v, p, sizeof(v));
+  return v;
+}
+
+template <typename Vec, typename E>
+inline void Store(E* p, const Vec& v) {
+  std::memcpy(p, &v, sizeof(v));
+}
+
+// Sum of the lanes in a fixed pairwise order, ((v0 + v4) + (v2 + v6)) + ((v1 + v5) + (v3 + v7)),
+// the same on every build: by shuffles where the compiler has them (GCC >= 12, Clang),
+// else lane by lane.
+template <typename Vec>
+inline auto HSum(Vec v) {
+#if defined(__clang__) || (defined(__GNUC__) && __GNUC__ >= 12)
+  v += __builtin_shufflevector(v, v, 4, 5, 6, 7, 0, 1, 2, 3);
+  v += __builtin_shufflevector(v, v, 2, 3, 0, 1, 6, 7, 4, 5);
+  v += __builtin_shufflevector(v, v, 1, 0, 3, 2, 5, 4, 7, 6);
+  return v[0];
+#else
+  using E = std::remove_reference_t<decltype(v[0])>;
+  E b[kLanes];
+  std::memcpy(b, &v, sizeof(b));
+  for (int w = kLanes / 2; w > 0; w /= 2)
+    for (int i = 0; i < w; ++i) b[i] += b[i + w];
+  return b[0];
+#endif
+}
+
+template <typename Vec>
+inline bool AnyLane(Vec m) {
+  using E = std::remove_reference_t<decltype(m[0])>;
+  E b[kLanes];
+  std::memcpy(b, &m, sizeof(b));
+  E acc = 0;
+  for (int i = 0; i < kLanes; ++i) acc |= b[i];
+  return acc != 0;
+}
+
+// exp for x <= 0. float: 2^n * p(f) with n = round(x log2 e), |f| <= 1/2 and a degree-6
+// Taylor polynomial of 2^f (relative error ~1.2e-7, float epsilon), branch-free on whole
+// vectors; libm's expf does not vectorise. double keeps std::exp per lane, which the
+// float64 gradient checks hold to 1e-12.
+inline f32x8 ExpNonPositive(f32x8 x) {
+  x = x < -87.0f ? Bcast<f32x8>(-87.0f) : x;
+  const f32x8 y = x * 1.44269504088896341f;
+  const f32x8 r = (y + 12582912.0f) - 12582912.0f;  // round to nearest (|y| < 2^22)
+  const f32x8 f = (y - r) * 0.693147180559945309f;  // e^f = 2^(y - r), |f| <= ln2 / 2
+  f32x8 p = Bcast<f32x8>(1.0f / 720.0f);
+  p = p * f + 1.0f / 120.0f;
+  p = p * f + 1.0f / 24.0f;
+  p = p * f + 1.0f / 6.0f;
+  p = p * f + 0.5f;
+  p = p * f + 1.0f;
+  p = p * f + 1.0f;
+  const i32x8 bits = (__builtin_convertvector(r, i32x8) + 127) << 23;
+  return p * (f32x8)bits;  // generic vector casts reinterpret the bits
+}
+
+inline f64x8 ExpNonPositive(f64x8 x) {
+  for (int i = 0; i < kLanes; ++i) x[i] = std::exp(x[i]);
+  return x;
+}
+
+constexpr double kMinAlpha = 1.0 / 255.0;
+constexpr double kMaxAlpha = 0.99;
+constexpr double kMinTransmittance = 1e-4;
+
+// ---------------------------------------------------------------------------------------
+// Depth order and tile lists
 
 struct Rect {
   int x0, y0, x1, y1;  // tile indices, half-open
   bool empty() const { return x0 >= x1 || y0 >= y1; }
+  int64_t area() const { return empty() ? 0 : int64_t(x1 - x0) * (y1 - y0); }
 };
 
 inline Rect ClampedRect(const int32_t* rects, int64_t g, int tiles_x, int tiles_y) {
@@ -128,33 +369,32 @@ inline uint64_t SortableKey(T v) {
 // LSD radix sort on (key, index) pairs: a comparison sort of 200k floats alone costs more
 // than the blending of a small image.
 template <typename T>
-int64_t DepthOrder(int64_t n, const T* depths, const int32_t* rects, int tiles_x, int tiles_y,
-                   int32_t* order) {
-  using Key = std::conditional_t<std::is_same_v<T, float>, uint32_t, uint64_t>;
-  std::vector<Key> keys;
-  std::vector<int32_t> idx;
-  keys.reserve(n);
-  idx.reserve(n);
+int64_t DepthOrder(int64_t n, const T* depths, const int32_t* rects, int tiles_x, int tiles_y, int32_t* order,
+                   Scratch* scratch = nullptr) {
+  std::unique_ptr<Scratch> own;
+  if (!scratch) scratch = (own = std::make_unique<Scratch>()).get();
+  uint64_t* keys = Grow(scratch->keys, n);
+  uint64_t* keys2 = Grow(scratch->keys2, n);
+  int32_t* idx = Grow(scratch->idx, n);
+  int32_t* idx2 = Grow(scratch->idx2, n);
+  int64_t m = 0;
   for (int64_t g = 0; g < n; ++g) {
     if (ClampedRect(rects, g, tiles_x, tiles_y).empty()) continue;
     T z = depths[g];
     if (!std::isfinite(z)) continue;
-    keys.push_back(static_cast<Key>(SortableKey(z)));
-    idx.push_back(static_cast<int32_t>(g));
+    keys[m] = SortableKey(z);
+    idx[m++] = static_cast<int32_t>(g);
   }
-  const int64_t m = static_cast<int64_t>(idx.size());
-  std::vector<Key> keys2(m);
-  std::vector<int32_t> idx2(m);
   constexpr int kBits = 11;
   constexpr int kBuckets = 1 << kBits;
-  constexpr int kPasses = (sizeof(Key) * 8 + kBits - 1) / kBits;
-  std::vector<int64_t> count(kBuckets);
+  constexpr int kPasses = (sizeof(T) * 8 + kBits - 1) / kBits;
+  int64_t count[kBuckets];
   for (int pass = 0; pass < kPasses; ++pass) {
     const int shift = pass * kBits;
-    std::fill(count.begin(), count.end(), 0);
+    std::fill(count, count + kBuckets, 0);
     for (int64_t i = 0; i < m; ++i) ++count[(keys[i] >> shift) & (kBuckets - 1)];
     // Skip passes where every key falls into one bucket (common for the high bits).
-    if (std::any_of(count.begin(), count.end(), [m](int64_t c) { return c == m; })) continue;
+    if (std::any_of(count, count + kBuckets, [m](int64_t c) { return c == m; })) continue;
     int64_t sum = 0;
     for (int b = 0; b < kBuckets; ++b) {
       int64_t c = count[b];
@@ -166,40 +406,65 @@ int64_t DepthOrder(int64_t n, const T* depths, const int32_t* rects, int tiles_x
       keys2[dst] = keys[i];
       idx2[dst] = idx[i];
     }
-    keys.swap(keys2);
-    idx.swap(idx2);
+    std::swap(keys, keys2);
+    std::swap(idx, idx2);
   }
-  std::copy(idx.begin(), idx.end(), order);
+  std::copy(idx, idx + m, order);
   std::fill(order + m, order + n, -1);
   return m;
 }
 
 // Per-tile lists of Gaussian indices, each front to back (filled in depth order).
+// With `per_gaussian` (the backward), also where each Gaussian sits in them: its k-th
+// (in depth order) intersections, tiles in row-major order of its rectangle, are list
+// entries gslot[gstart[k] ...].
 struct TileLists {
-  std::vector<int64_t> offsets;  // [tiles + 1]
-  std::vector<int32_t> ids;
+  const int64_t* offsets = nullptr;  // [tiles + 1]
+  const int32_t* ids = nullptr;      // [offsets[tiles]]
+  const int64_t* gstart = nullptr;   // [m + 1]
+  const int64_t* gslot = nullptr;    // [offsets[tiles]]
+  int64_t m = 0;                     // Gaussians in the order
+  int64_t size() const { return m ? gstart ? gstart[m] : -1 : 0; }
 };
 
-TileLists BuildTileLists(const int32_t* order, int64_t n, const int32_t* rects, int tiles_x, int tiles_y) {
+TileLists BuildTileLists(const int32_t* order, int64_t n, const int32_t* rects, int tiles_x, int tiles_y,
+                         Scratch& s, bool per_gaussian) {
   TileLists lists;
   const int64_t tiles = static_cast<int64_t>(tiles_x) * tiles_y;
-  lists.offsets.assign(tiles + 1, 0);
+  int64_t* offsets = Grow(s.offsets, tiles + 1);
+  std::fill(offsets, offsets + tiles + 1, 0);
   int64_t m = 0;
   while (m < n && order[m] >= 0) ++m;
   for (int64_t k = 0; k < m; ++k) {
     Rect r = ClampedRect(rects, order[k], tiles_x, tiles_y);
     for (int ty = r.y0; ty < r.y1; ++ty)
-      for (int tx = r.x0; tx < r.x1; ++tx) ++lists.offsets[static_cast<int64_t>(ty) * tiles_x + tx + 1];
+      for (int tx = r.x0; tx < r.x1; ++tx) ++offsets[static_cast<int64_t>(ty) * tiles_x + tx + 1];
   }
-  for (int64_t t = 0; t < tiles; ++t) lists.offsets[t + 1] += lists.offsets[t];
-  lists.ids.resize(lists.offsets[tiles]);
-  std::vector<int64_t> fill(lists.offsets.begin(), lists.offsets.end() - 1);
+  for (int64_t t = 0; t < tiles; ++t) offsets[t + 1] += offsets[t];
+  const int64_t total = offsets[tiles];
+  int32_t* ids = Grow(s.ids, total);
+  int64_t* fill = Grow(s.fill, tiles);
+  std::copy(offsets, offsets + tiles, fill);
+  int64_t* gstart = per_gaussian ? Grow(s.gstart, m + 1) : nullptr;
+  int64_t* gslot = per_gaussian ? Grow(s.gslot, total) : nullptr;
+  int64_t j = 0;
   for (int64_t k = 0; k < m; ++k) {
     const int32_t g = order[k];
     Rect r = ClampedRect(rects, g, tiles_x, tiles_y);
+    if (gstart) gstart[k] = j;
     for (int ty = r.y0; ty < r.y1; ++ty)
-      for (int tx = r.x0; tx < r.x1; ++tx) lists.ids[fill[static_cast<int64_t>(ty) * tiles_x + tx]++] = g;
+      for (int tx = r.x0; tx < r.x1; ++tx) {
+        const int64_t e = fill[static_cast<int64_t>(ty) * tiles_x + tx]++;
+        ids[e] = g;
+        if (gslot) gslot[j++] = e;
+      }
   }
+  if (gstart) gstart[m] = j;
+  lists.offsets = offsets;
+  lists.ids = ids;
+  lists.gstart = gstart;
+  lists.gslot = gslot;
+  lists.m = m;
   return lists;
 }
 
@@ -273,49 +538,75 @@ inline Splat<T> ClipToTile(Splat<T> s, int x0, int y0, int x1, int y1) {
 }
 
 template <typename T>
-std::vector<Splat<T>> PrepareSplats(int64_t n, const T* means2d, const T* conics, const T* opac,
-                                    const int32_t* order, int W, int H) {
-  std::vector<Splat<T>> splats(n);
+Splat<T>* PrepareSplats(int64_t n, const T* means2d, const T* conics, const T* opac, const int32_t* order, int W,
+                        int H, Scratch& scratch, const Pool& pool) {
+  Splat<T>* splats = GrowAs<Splat<T>>(scratch.splats, n);
   const int64_t chunk = 8192;
-  ParallelFor((n + chunk - 1) / chunk, NumThreads(), [&](int, int64_t c) {
+  pool.For((n + chunk - 1) / chunk, [&](int, int64_t c) {
     for (int64_t k = c * chunk; k < std::min(n, (c + 1) * chunk); ++k) {
       const int32_t g = order[k];
-      if (g < 0) continue;
+      if (g < 0) break;  // the order is -1 padded at the end
       splats[g] = PrepareSplat(means2d, conics, opac, g, W, H);
     }
   });
   return splats;
 }
 
-// exp for x <= 0. float: 2^n * p(f) with n = round(x log2 e), |f| <= 1/2 and a degree-6
-// Taylor polynomial of 2^f (relative error ~1.2e-7, float epsilon), branch-free so that the
-// per-row loops below vectorise; libm's expf does not. double keeps std::exp, which the
-// float64 gradient checks hold to 1e-12.
+// The windows covering the span [lo, hi] of a tile row that starts at pixel x0: their
+// first pixels, 1 or 2 of them. A single window is placed over the span, clamped inside
+// the tile's 16 pixels of state.
+inline int Windows(int lo, int hi, int x0, int wx[2]) {
+  if (hi - lo < kLanes) {
+    wx[0] = std::min(lo, x0 + kTile - kLanes);
+    return 1;
+  }
+  wx[0] = x0;
+  wx[1] = x0 + kLanes;
+  return 2;
+}
+
+// One window of a splat's row: the offsets dx of its pixels (lane i is pixel wx + i),
+// exp(power) (0 where power > 0, which is skipped like a faint splat) and the span mask.
+// The three passes share this so that they evaluate alpha with the same arithmetic and
+// therefore agree on every threshold.
 template <typename T>
-inline T ExpNonPositive(T x) {
-  return std::exp(x);
+struct Window {
+  using V = typename Lanes<T>::V;
+  using M = typename Lanes<T>::M;
+  V dx, gauss;
+  M span;
+};
+
+template <typename T>
+inline Window<T> EvalWindow(const Splat<T>& s, T dy, int wx, int lo, int hi) {
+  using V = typename Lanes<T>::V;
+  using M = typename Lanes<T>::M;
+  Window<T> w;
+  const M xi = LaneIndex<M>() + wx;
+  w.span = (xi >= lo) & (xi <= hi);
+  w.dx = (LaneIndex<V>() + T(wx)) - s.mx;
+  const V dx = w.dx;
+  const V power = T(-0.5) * (s.a * dx * dx + s.c * dy * dy) - s.b * dx * dy;
+  const V zero = {};
+  w.gauss = power > T(0) ? zero : ExpNonPositive(zero < power ? zero : power);
+  return w;
 }
 
-template <>
-inline float ExpNonPositive<float>(float x) {
-  x = std::max(x, -87.0f);
-  const float y = x * 1.44269504088896341f;
-  const float r = (y + 12582912.0f) - 12582912.0f;  // round to nearest (|y| < 2^22)
-  const float f = (y - r) * 0.693147180559945309f;  // e^f = 2^(y - r), |f| <= ln2 / 2
-  float p = 1.0f / 720.0f;
-  p = p * f + 1.0f / 120.0f;
-  p = p * f + 1.0f / 24.0f;
-  p = p * f + 1.0f / 6.0f;
-  p = p * f + 0.5f;
-  p = p * f + 1.0f;
-  p = p * f + 1.0f;
-  const int32_t bits = (static_cast<int32_t>(r) + 127) << 23;
-  return p * __builtin_bit_cast(float, bits);
+template <typename T>
+inline typename Lanes<T>::V Min(typename Lanes<T>::V v, T t) {
+  return t < v ? Bcast<typename Lanes<T>::V>(t) : v;  // std::min(v, t), lane-wise
 }
 
-constexpr double kMinAlpha = 1.0 / 255.0;
-constexpr double kMaxAlpha = 0.99;
-constexpr double kMinTransmittance = 1e-4;
+// Per-worker tile state of `count` T values: kF = 4 (colour + depth) fits on the stack
+// (`local`), other F use per-worker scratch.
+template <typename T, size_t kLocal>
+struct TileBuffer {
+  alignas(64) T local[kLocal > 0 ? kLocal : 1];
+  T* p;
+  TileBuffer(Scratch& s, int worker, size_t count) {
+    p = count <= kLocal ? local : WorkerBuffer<T>(s, worker, count);
+  }
+};
 
 // ---------------------------------------------------------------------------------------
 // Forward
@@ -323,253 +614,235 @@ constexpr double kMinTransmittance = 1e-4;
 template <typename T, int kF>
 void Forward(int64_t n, int64_t F_, int W, int H, const T* means2d, const T* conics, const T* opac,
              const T* feats, const T* depths, const int32_t* rects, T* out, T* final_t, int32_t* last,
-             int32_t* n_touched, int32_t* order) {
+             int32_t* n_touched, int32_t* order, const Pool& pool = Pool()) {
+  using V = typename Lanes<T>::V;
+  using M = typename Lanes<T>::M;
+  using MI = typename Lanes<T>::MI;
   const int64_t F = kF > 0 ? kF : F_;  // compile-time for the common F = 4 (colour + depth)
   const int tiles_x = (W + kTile - 1) / kTile, tiles_y = (H + kTile - 1) / kTile;
-  DepthOrder<T>(n, depths, rects, tiles_x, tiles_y, order);
-  TileLists lists = BuildTileLists(order, n, rects, tiles_x, tiles_y);
-  const std::vector<Splat<T>> splats = PrepareSplats(n, means2d, conics, opac, order, W, H);
+  ScratchLease scratch;
+  scratch->tile.resize(std::max<size_t>(scratch->tile.size(), pool.threads()));
+  DepthOrder<T>(n, depths, rects, tiles_x, tiles_y, order, &*scratch);
+  const TileLists lists = BuildTileLists(order, n, rects, tiles_x, tiles_y, *scratch, false);
+  const Splat<T>* splats = PrepareSplats(n, means2d, conics, opac, order, W, H, *scratch, pool);
   std::fill(n_touched, n_touched + n, 0);
 
   const int64_t tiles = static_cast<int64_t>(tiles_x) * tiles_y;
-  ParallelFor(tiles, NumThreads(), [&](int, int64_t tile) {
+  pool.For(tiles, [&](int worker, int64_t tile) {
     const int tx = static_cast<int>(tile % tiles_x), ty = static_cast<int>(tile / tiles_x);
     const int x0 = tx * kTile, y0 = ty * kTile;
     const int x1 = std::min(x0 + kTile, W) - 1, y1 = std::min(y0 + kTile, H) - 1;
     const int npix = (x1 - x0 + 1) * (y1 - y0 + 1);
-    T trans[kTilePixels];
-    T acc[kTilePixels * 8];
-    std::vector<T> acc_big;
-    T* accp = acc;
-    if (F > 8) {
-      acc_big.assign(kTilePixels * F, T(0));
-      accp = acc_big.data();
-    } else {
-      std::fill(acc, acc + kTilePixels * F, T(0));
-    }
-    int32_t last_k[kTilePixels];
-    bool done[kTilePixels];
+    // Tile state, pixel p = row * 16 + column; features [F][p].
+    alignas(64) T trans[kTilePixels];
+    alignas(64) MI done[kTilePixels], last_k[kTilePixels];  // done: -1 once a pixel has stopped
+    TileBuffer<T, (kF > 0 ? kF : 1) * kTilePixels> acc(*scratch, worker, F * kTilePixels);
     std::fill(trans, trans + kTilePixels, T(1));
-    std::fill(last_k, last_k + kTilePixels, 0);
-    std::fill(done, done + kTilePixels, false);
-    int ndone = 0;
+    std::fill(done, done + kTilePixels, MI(0));
+    std::fill(last_k, last_k + kTilePixels, MI(0));
+    std::fill(acc.p, acc.p + F * kTilePixels, T(0));
+    int64_t ndone = 0;
 
     const int64_t begin = lists.offsets[tile], end = lists.offsets[tile + 1];
-    std::vector<int32_t> touched(end - begin, 0);
     for (int64_t k = begin; k < end && ndone < npix; ++k) {
       const int32_t g = lists.ids[k];
       const Splat<T> s = ClipToTile(splats[g], x0, y0, x1, y1);
       if (!s.live) continue;
       const T* f = feats + g * F;
-      const T f0 = f[0], f1 = F > 1 ? f[1] : T(0), f2 = F > 2 ? f[2] : T(0), f3 = F > 3 ? f[3] : T(0);
-      int32_t hits = 0;
+      const M kth = Bcast<M>(static_cast<MI>(k - begin + 1));
+      M hits = {}, stops = {};  // lane counts (masks are -1), summed once per splat
       for (int py = s.py0; py <= s.py1; ++py) {
-        int lo, hi;
+        int lo, hi, wx[2];
         if (!s.RowSpan(py, &lo, &hi)) continue;
-        const int len = hi - lo + 1;
         const T dy = T(py) - s.my;
-        // Vectorised: the Gaussian's alpha over this row of its ellipse.
-        T row_alpha[kTile];
-        for (int i = 0; i < len; ++i) {
-          const T dx = T(lo + i) - s.mx;
-          const T power = T(-0.5) * (s.a * dx * dx + s.c * dy * dy) - s.b * dx * dy;
-          const T alpha = std::min(T(kMaxAlpha), s.o * ExpNonPositive(std::min(power, T(0))));
-          row_alpha[i] = power > T(0) ? T(0) : alpha;  // power > 0 is skipped like a faint splat
-        }
-        // Sequential: front-to-back compositing of the pixels that are still open.
-        const int row = (py - y0) * kTile + (lo - x0);
-        for (int i = 0; i < len; ++i) {
-          const int p = row + i;
-          const T alpha = row_alpha[i];
-          if (done[p] || alpha < T(kMinAlpha)) continue;
-          const T test_t = trans[p] * (T(1) - alpha);
-          if (test_t < T(kMinTransmittance)) {
-            done[p] = true;
-            ++ndone;
-            continue;
+        for (int v = 0, nw = Windows(lo, hi, x0, wx); v < nw; ++v) {
+          const Window<T> win = EvalWindow(s, dy, wx[v], lo, hi);
+          const int p = (py - y0) * kTile + (wx[v] - x0);
+          const V alpha = Min<T>(s.o * win.gauss, T(kMaxAlpha));
+          const V t = Load<V>(trans + p);
+          const M dn = Load<M>(done + p);
+          // open: inside the span, not stopped and not too faint (a NaN alpha stays open,
+          // as the scalar `alpha < 1/255` test let it).
+          const M open = win.span & ~dn & ~(alpha < T(kMinAlpha));
+          const V test_t = t * (T(1) - alpha);
+          const M stop = open & (test_t < T(kMinTransmittance));
+          const M blend = open & ~stop;
+          stops -= stop;
+          hits -= blend;
+          const V w = alpha * t;
+          for (int64_t j = 0; j < F; ++j) {
+            T* aj = acc.p + j * kTilePixels + p;
+            const V a = Load<V>(aj);
+            Store(aj, blend ? a + f[j] * w : a);
           }
-          const T w = alpha * trans[p];
-          T* ap = accp + p * F;
-          if constexpr (kF == 4) {
-            ap[0] += f0 * w;
-            ap[1] += f1 * w;
-            ap[2] += f2 * w;
-            ap[3] += f3 * w;
-          } else {
-            for (int64_t j = 0; j < F; ++j) ap[j] += f[j] * w;
-          }
-          trans[p] = test_t;
-          last_k[p] = static_cast<int32_t>(k - begin + 1);
-          ++hits;
+          Store(trans + p, blend ? test_t : t);
+          Store(done + p, dn | stop);
+          Store(last_k + p, blend ? kth : Load<M>(last_k + p));
         }
       }
-      touched[k - begin] = hits;
+      ndone += HSum(stops);
+      const int64_t h = HSum(hits);
+      if (h) __atomic_fetch_add(&n_touched[g], static_cast<int32_t>(h), __ATOMIC_RELAXED);
     }
     for (int py = y0; py <= y1; ++py)
       for (int px = x0; px <= x1; ++px) {
         const int p = (py - y0) * kTile + (px - x0);
         const int64_t o = static_cast<int64_t>(py) * W + px;
         final_t[o] = trans[p];
-        last[o] = last_k[p];
-        std::copy(accp + p * F, accp + (p + 1) * F, out + o * F);
+        last[o] = static_cast<int32_t>(last_k[p]);
+        for (int64_t j = 0; j < F; ++j) out[o * F + j] = acc.p[j * kTilePixels + p];
       }
-    for (int64_t k = begin; k < end; ++k)
-      if (touched[k - begin])
-        __atomic_fetch_add(&n_touched[lists.ids[k]], touched[k - begin], __ATOMIC_RELAXED);
   });
 }
 
 // ---------------------------------------------------------------------------------------
 // Backward
+//
+// Back to front over each tile's list from the last contributor, undoing the forward's
+// transmittance (T_before = T_after / (1 - alpha)) and carrying the features blended behind
+// (rest). Per Gaussian and tile the gradient sums are kept as lane vectors, in a form with
+// few live values: with dlp = dL/dpower = dL/dalpha * raw (0 where the 0.99 clamp is active),
+//   d a = -1/2 sum dx^2 dlp,  d b = -sum dx dy dlp,  d c = -1/2 sum dy^2 dlp,
+//   d mx = a sum dx dlp + b sum dy dlp,  d my = c sum dy dlp + b sum dx dlp,
+// summed over lanes once per (tile, Gaussian) into that pair's slot.
 
 template <typename T, int kF>
 void Backward(int64_t n, int64_t F_, int W, int H, const T* means2d, const T* conics, const T* opac,
               const T* feats, const int32_t* rects, const int32_t* order, const T* final_t,
               const int32_t* last, const T* g_out, const T* g_alpha, T* g_means2d, T* g_conics,
-              T* g_opac, T* g_feats) {
+              T* g_opac, T* g_feats, const Pool& pool = Pool()) {
+  using V = typename Lanes<T>::V;
+  using M = typename Lanes<T>::M;
+  using MI = typename Lanes<T>::MI;
   const int64_t F = kF > 0 ? kF : F_;
   const int tiles_x = (W + kTile - 1) / kTile, tiles_y = (H + kTile - 1) / kTile;
-  TileLists lists = BuildTileLists(order, n, rects, tiles_x, tiles_y);
-  const std::vector<Splat<T>> splats = PrepareSplats(n, means2d, conics, opac, order, W, H);
+  ScratchLease scratch;
+  scratch->tile.resize(std::max<size_t>(scratch->tile.size(), pool.threads()));
+  const TileLists lists = BuildTileLists(order, n, rects, tiles_x, tiles_y, *scratch, true);
+  const Splat<T>* splats = PrepareSplats(n, means2d, conics, opac, order, W, H, *scratch, pool);
   const int64_t tiles = static_cast<int64_t>(tiles_x) * tiles_y;
-  const int workers = static_cast<int>(std::max<int64_t>(1, std::min<int64_t>(NumThreads(), tiles)));
-  // Gaussians straddling tiles are handled by several workers: each accumulates into its
-  // own buffer, summed at the end (deterministic per worker count, no atomics on floats).
   const int64_t stride = 6 + F;  // mx, my, a, b, c, o, feats...
-  std::vector<std::vector<T>> grads(workers);
+  T* slots = GrowAs<T>(scratch->slots, static_cast<size_t>(lists.offsets[tiles] * stride));
 
-  ParallelFor(tiles, workers, [&](int w, int64_t tile) {
-    std::vector<T>& gbuf = grads[w];
-    if (gbuf.empty()) gbuf.assign(n * stride, T(0));
+  pool.For(tiles, [&](int worker, int64_t tile) {
     const int tx = static_cast<int>(tile % tiles_x), ty = static_cast<int>(tile / tiles_x);
     const int x0 = tx * kTile, y0 = ty * kTile;
     const int x1 = std::min(x0 + kTile, W) - 1, y1 = std::min(y0 + kTile, H) - 1;
-    T trans[kTilePixels], tfinal[kTilePixels], ga[kTilePixels];
-    std::vector<T> rest(kTilePixels * F, T(0)), gpix(kTilePixels * F, T(0));
-    int32_t last_k[kTilePixels];
-    std::fill(last_k, last_k + kTilePixels, 0);
+    const V zero = {};
+    alignas(64) T trans[kTilePixels], ga[kTilePixels];
+    alignas(64) MI last_k[kTilePixels];
+    // rest [F][p] and dL/dout [F][p]; the feature gradient accumulators, F vectors, are
+    // locals (registers) for kF = 4.
+    TileBuffer<T, (kF > 0 ? 2 * kF * kTilePixels : 0)> buf(
+        *scratch, worker, static_cast<size_t>(2 * F * kTilePixels + (kF > 0 ? 0 : F * kLanes)));
+    T* rest = buf.p;
+    T* gpix = rest + F * kTilePixels;
+    V gf_local[kF > 0 ? kF : 1];
+    V* gf = kF > 0 ? gf_local : reinterpret_cast<V*>(gpix + F * kTilePixels);  // 64-byte aligned
+    std::fill(trans, trans + kTilePixels, T(0));
+    std::fill(ga, ga + kTilePixels, T(0));
+    std::fill(last_k, last_k + kTilePixels, MI(0));
+    std::fill(rest, rest + 2 * F * kTilePixels, T(0));
     int32_t max_last = 0;
     for (int py = y0; py <= y1; ++py)
       for (int px = x0; px <= x1; ++px) {
         const int p = (py - y0) * kTile + (px - x0);
         const int64_t o = static_cast<int64_t>(py) * W + px;
-        trans[p] = tfinal[p] = final_t[o];
-        ga[p] = g_alpha[o];
-        last_k[p] = last[o];
-        max_last = std::max(max_last, last_k[p]);
-        std::copy(g_out + o * F, g_out + (o + 1) * F, gpix.begin() + p * F);
+        trans[p] = final_t[o];
+        // dL/dalpha_i through T_final = prod (1 - alpha_j) is g_alpha T_final / (1 - alpha_i):
+        // the numerator is constant along the list.
+        ga[p] = g_alpha[o] * final_t[o];
+        last_k[p] = static_cast<MI>(last[o]);
+        max_last = std::max(max_last, last[o]);
+        for (int64_t j = 0; j < F; ++j) gpix[j * kTilePixels + p] = g_out[o * F + j];
       }
-    const int64_t begin = lists.offsets[tile];
-    std::vector<T> gf(F);
+    const int64_t begin = lists.offsets[tile], count = lists.offsets[tile + 1] - begin;
+    T* tslots = slots + begin * stride;
+    std::fill(tslots + max_last * stride, tslots + count * stride, T(0));  // behind every pixel's last
     for (int64_t kk = max_last - 1; kk >= 0; --kk) {
+      T* slot = tslots + kk * stride;
       const int32_t g = lists.ids[begin + kk];
       const Splat<T> s = ClipToTile(splats[g], x0, y0, x1, y1);
+      std::fill(slot, slot + stride, T(0));
       if (!s.live) continue;
       const T* f = feats + g * F;
-      T gmx = 0, gmy = 0, gca = 0, gcb = 0, gcc = 0, gop = 0;
-      std::fill(gf.begin(), gf.end(), T(0));
-      T gf0 = 0, gf1 = 0, gf2 = 0, gf3 = 0;
-      const T f0 = f[0], f1 = F > 1 ? f[1] : T(0), f2 = F > 2 ? f[2] : T(0), f3 = F > 3 ? f[3] : T(0);
-      bool any = false;
+      V sx = zero, sy = zero, sxx = zero, sxy = zero, syy = zero, sop = zero;
+      for (int64_t j = 0; j < F; ++j) gf[j] = zero;
+      M any = {};
+      const M kth = Bcast<M>(static_cast<MI>(kk));
       for (int py = s.py0; py <= s.py1; ++py) {
-        int lo, hi;
+        int lo, hi, wx[2];
         if (!s.RowSpan(py, &lo, &hi)) continue;
-        const int len = hi - lo + 1;
         const T dy = T(py) - s.my;
-        T row_gauss[kTile], row_dx[kTile];
-        for (int i = 0; i < len; ++i) {
-          const T dx = T(lo + i) - s.mx;
-          const T power = T(-0.5) * (s.a * dx * dx + s.c * dy * dy) - s.b * dx * dy;
-          const T gauss = ExpNonPositive(std::min(power, T(0)));
-          row_gauss[i] = power > T(0) ? T(0) : gauss;
-          row_dx[i] = dx;
-        }
-        const int row = (py - y0) * kTile + (lo - x0);
-        for (int i = 0; i < len; ++i) {
-          const int p = row + i;
-          if (kk >= last_k[p]) continue;
-          const T gauss = row_gauss[i];
-          const T raw = s.o * gauss;
-          const T alpha = std::min(T(kMaxAlpha), raw);
-          if (alpha < T(kMinAlpha)) continue;
-          const T dx = row_dx[i];
-          any = true;
-          const T one_minus = T(1) - alpha;
-          const T t_before = trans[p] / one_minus;
-          const T w = alpha * t_before;
-          T* rp = rest.data() + p * F;
-          const T* gp = gpix.data() + p * F;
-          T dl_dalpha = ga[p] * tfinal[p] / one_minus;
-          if constexpr (kF == 4) {
-            // Spelled out: keeps the four feature gradients in registers.
-            const T g0 = gp[0], g1 = gp[1], g2 = gp[2], g3 = gp[3];
-            const T r0 = rp[0], r1 = rp[1], r2 = rp[2], r3 = rp[3];
-            gf0 += w * g0;
-            gf1 += w * g1;
-            gf2 += w * g2;
-            gf3 += w * g3;
-            dl_dalpha += (g0 * (f0 - r0) + g1 * (f1 - r1) + g2 * (f2 - r2) + g3 * (f3 - r3)) * t_before;
-            rp[0] = alpha * f0 + one_minus * r0;
-            rp[1] = alpha * f1 + one_minus * r1;
-            rp[2] = alpha * f2 + one_minus * r2;
-            rp[3] = alpha * f3 + one_minus * r3;
-          } else {
-            for (int64_t j = 0; j < F; ++j) {
-              gf[j] += w * gp[j];
-              dl_dalpha += gp[j] * (f[j] - rp[j]) * t_before;
-              rp[j] = alpha * f[j] + one_minus * rp[j];
-            }
+        for (int v = 0, nw = Windows(lo, hi, x0, wx); v < nw; ++v) {
+          const Window<T> win = EvalWindow(s, dy, wx[v], lo, hi);
+          const int p = (py - y0) * kTile + (wx[v] - x0);
+          const V raw = s.o * win.gauss;
+          const V alpha = Min<T>(raw, T(kMaxAlpha));
+          const M use = win.span & (kth < Load<M>(last_k + p)) & ~(alpha < T(kMinAlpha));
+          any |= use;
+          const V one_minus = T(1) - alpha;
+          const V t_after = Load<V>(trans + p);
+          const V t_before = t_after / one_minus;
+          const V w = alpha * t_before;
+          V rg = zero;  // sum_j dL/dout_j (f_j - rest_j)
+          for (int64_t j = 0; j < F; ++j) {
+            const V gj = Load<V>(gpix + j * kTilePixels + p);
+            T* rp = rest + j * kTilePixels + p;
+            const V rj = Load<V>(rp);
+            rg += gj * (f[j] - rj);
+            gf[j] += use ? w * gj : zero;
+            Store(rp, use ? alpha * f[j] + one_minus * rj : rj);
           }
-          trans[p] = t_before;
-          if (raw <= T(kMaxAlpha)) {
-            gop += dl_dalpha * gauss;
-            const T dl_dpower = dl_dalpha * raw;
-            gca += T(-0.5) * dx * dx * dl_dpower;
-            gcb += -dx * dy * dl_dpower;
-            gcc += T(-0.5) * dy * dy * dl_dpower;
-            gmx += (s.a * dx + s.b * dy) * dl_dpower;
-            gmy += (s.c * dy + s.b * dx) * dl_dpower;
-          }
+          const V dl_dalpha = Load<V>(ga + p) / one_minus + rg * t_before;
+          Store(trans + p, use ? t_before : t_after);
+          const M pass = use & (raw <= T(kMaxAlpha));
+          const V dlp = pass ? dl_dalpha * raw : zero;
+          sop += pass ? dl_dalpha * win.gauss : zero;
+          const V xdlp = win.dx * dlp;
+          sx += xdlp;
+          sxx += win.dx * xdlp;
+          sxy += dy * xdlp;
+          sy += dy * dlp;
+          syy += (dy * dy) * dlp;
         }
       }
-      if (!any) continue;
-      T* gb = gbuf.data() + static_cast<int64_t>(g) * stride;
-      gb[0] += gmx;
-      gb[1] += gmy;
-      gb[2] += gca;
-      gb[3] += gcb;
-      gb[4] += gcc;
-      gb[5] += gop;
-      if constexpr (kF == 4) {
-        gb[6] += gf0;
-        gb[7] += gf1;
-        gb[8] += gf2;
-        gb[9] += gf3;
-      } else {
-        for (int64_t j = 0; j < F; ++j) gb[6 + j] += gf[j];
-      }
+      if (!AnyLane(any)) continue;
+      const T Sx = HSum(sx), Sy = HSum(sy);
+      slot[0] = s.a * Sx + s.b * Sy;
+      slot[1] = s.c * Sy + s.b * Sx;
+      slot[2] = T(-0.5) * HSum(sxx);
+      slot[3] = -HSum(sxy);
+      slot[4] = T(-0.5) * HSum(syy);
+      slot[5] = HSum(sop);
+      for (int64_t j = 0; j < F; ++j) slot[6 + j] = HSum(gf[j]);
     }
-  }, /*interleaved=*/true);
+  });
 
-  // Sum the workers' buffers (in parallel over Gaussians).
-  const int64_t chunk = 4096;
-  ParallelFor((n + chunk - 1) / chunk, workers, [&](int, int64_t c) {
-    const int64_t g0 = c * chunk, g1 = std::min(n, g0 + chunk);
-    for (int64_t g = g0; g < g1; ++g) {
-      T acc[6] = {0, 0, 0, 0, 0, 0};
-      for (int64_t j = 0; j < F; ++j) g_feats[g * F + j] = T(0);
-      for (const auto& gbuf : grads) {
-        if (gbuf.empty()) continue;
-        const T* gb = gbuf.data() + g * stride;
-        for (int j = 0; j < 6; ++j) acc[j] += gb[j];
-        for (int64_t j = 0; j < F; ++j) g_feats[g * F + j] += gb[6 + j];
+  // Per Gaussian, the sum of its slots in tile order (fixed, whatever ran where).
+  std::fill(g_means2d, g_means2d + 2 * n, T(0));
+  std::fill(g_conics, g_conics + 3 * n, T(0));
+  std::fill(g_opac, g_opac + n, T(0));
+  std::fill(g_feats, g_feats + F * n, T(0));
+  const int64_t chunk = 2048;
+  pool.For((lists.m + chunk - 1) / chunk, [&](int, int64_t c) {
+    T acc[64];
+    std::vector<T> acc_big;
+    T* a = stride <= 64 ? acc : (acc_big.resize(stride), acc_big.data());
+    for (int64_t k = c * chunk; k < std::min(lists.m, (c + 1) * chunk); ++k) {
+      std::fill(a, a + stride, T(0));
+      for (int64_t e = lists.gstart[k]; e < lists.gstart[k + 1]; ++e) {
+        const T* sl = slots + lists.gslot[e] * stride;
+        for (int64_t j = 0; j < stride; ++j) a[j] += sl[j];
       }
-      g_means2d[2 * g] = acc[0];
-      g_means2d[2 * g + 1] = acc[1];
-      g_conics[3 * g] = acc[2];
-      g_conics[3 * g + 1] = acc[3];
-      g_conics[3 * g + 2] = acc[4];
-      g_opac[g] = acc[5];
+      const int64_t g = order[k];
+      g_means2d[2 * g] = a[0];
+      g_means2d[2 * g + 1] = a[1];
+      g_conics[3 * g] = a[2];
+      g_conics[3 * g + 1] = a[3];
+      g_conics[3 * g + 2] = a[4];
+      g_opac[g] = a[5];
+      for (int64_t j = 0; j < F; ++j) g_feats[g * F + j] = a[6 + j];
     }
   });
 }
@@ -585,36 +858,40 @@ void Backward(int64_t n, int64_t F_, int W, int H, const T* means2d, const T* co
 //   dT_{i+1}  = dT_i (1 - alpha_i) - T_i d alpha_i,     d alpha_final = -dT_final
 // The thresholds (1/255, the 1e-4 stop) are piecewise constant, so the set of contributions
 // is the forward's: Gaussian kk of a tile's list is blended into pixel p iff kk < last[p]
-// and alpha >= 1/255 (the stop index is past last[p], see the backward). Unlike the forward,
-// pixels of a row are independent here (no `done` to test), so the per-tangent updates run
-// as vectorisable loops over the row with selects: a NaN of an unused pixel never leaks.
+// and alpha >= 1/255 (the stop index is past last[p], see the backward). Pixels not blended
+// are left alone through selects, so a NaN of an unused pixel (NaN features) does not leak.
 
 template <typename T, int kF>
 void Jvp(int64_t n, int64_t F_, int64_t K, int W, int H, const T* means2d, const T* conics, const T* opac,
          const T* feats, const int32_t* rects, const int32_t* order, const int32_t* last, const T* t_means2d,
-         const T* t_conics, const T* t_opac, const T* t_feats, T* d_out, T* d_alpha) {
+         const T* t_conics, const T* t_opac, const T* t_feats, T* d_out, T* d_alpha, const Pool& pool = Pool()) {
+  using V = typename Lanes<T>::V;
+  using M = typename Lanes<T>::M;
+  using MI = typename Lanes<T>::MI;
   const int64_t F = kF > 0 ? kF : F_;
   if (K == 0) return;
   const int tiles_x = (W + kTile - 1) / kTile, tiles_y = (H + kTile - 1) / kTile;
-  TileLists lists = BuildTileLists(order, n, rects, tiles_x, tiles_y);
-  const std::vector<Splat<T>> splats = PrepareSplats(n, means2d, conics, opac, order, W, H);
+  ScratchLease scratch;
+  scratch->tile.resize(std::max<size_t>(scratch->tile.size(), pool.threads()));
+  const TileLists lists = BuildTileLists(order, n, rects, tiles_x, tiles_y, *scratch, false);
+  const Splat<T>* splats = PrepareSplats(n, means2d, conics, opac, order, W, H, *scratch, pool);
 
   // Per Gaussian and tangent, d power as a polynomial in (dx, dy):
   //   d power = A dx^2 + B dy^2 + C dx dy + D dx + E dy,
   // then d opacity and d features: S = 6 + F numbers, contiguous per Gaussian so that the
   // tile loop reads one block.
   const int64_t S = 6 + F;
-  std::vector<T> coef(static_cast<size_t>(n * K * S));
+  T* coef = GrowAs<T>(scratch->slots, static_cast<size_t>(n * K * S));
   const int64_t chunk = 4096;
-  ParallelFor((n + chunk - 1) / chunk, NumThreads(), [&](int, int64_t c) {
+  pool.For((n + chunk - 1) / chunk, [&](int, int64_t c) {
     for (int64_t i = c * chunk; i < std::min(n, (c + 1) * chunk); ++i) {
       const int32_t g = order[i];
-      if (g < 0) continue;
+      if (g < 0) break;
       const T a = conics[3 * g], b = conics[3 * g + 1], cc = conics[3 * g + 2];
       for (int64_t k = 0; k < K; ++k) {
         const int64_t kg = k * n + g;
         const T dmx = t_means2d[2 * kg], dmy = t_means2d[2 * kg + 1];
-        T* q = coef.data() + (static_cast<int64_t>(g) * K + k) * S;
+        T* q = coef + (static_cast<int64_t>(g) * K + k) * S;
         q[0] = T(-0.5) * t_conics[3 * kg];
         q[1] = T(-0.5) * t_conics[3 * kg + 2];
         q[2] = -t_conics[3 * kg + 1];
@@ -627,28 +904,26 @@ void Jvp(int64_t n, int64_t F_, int64_t K, int W, int H, const T* means2d, const
   });
 
   const int64_t tiles = static_cast<int64_t>(tiles_x) * tiles_y;
-  const int workers = static_cast<int>(std::max<int64_t>(1, std::min<int64_t>(NumThreads(), tiles)));
-  // Per-worker tile state, tangent-major so that a row of pixels is contiguous:
-  // dT[k][p] and dacc[k][j][p].
-  std::vector<std::vector<T>> state(workers);
-  ParallelFor(tiles, workers, [&](int wk, int64_t tile) {
-    std::vector<T>& st = state[wk];
-    st.assign(static_cast<size_t>(K * (F + 1) * kTilePixels), T(0));
-    T* dT = st.data();
-    T* dacc = st.data() + K * kTilePixels;
+  const int64_t HW = static_cast<int64_t>(H) * W;
+  pool.For(tiles, [&](int worker, int64_t tile) {
+    // Tile state, tangent-major: dT[k][p] and dacc[k][j][p].
+    T* dT = WorkerBuffer<T>(*scratch, worker, static_cast<size_t>(K * (F + 1) * kTilePixels));
+    T* dacc = dT + K * kTilePixels;
+    std::fill(dT, dT + K * (F + 1) * kTilePixels, T(0));
     const int tx = static_cast<int>(tile % tiles_x), ty = static_cast<int>(tile / tiles_x);
     const int x0 = tx * kTile, y0 = ty * kTile;
     const int x1 = std::min(x0 + kTile, W) - 1, y1 = std::min(y0 + kTile, H) - 1;
-    T trans[kTilePixels];
-    int32_t last_k[kTilePixels];
+    const V zero = {};
+    alignas(64) T trans[kTilePixels];
+    alignas(64) MI last_k[kTilePixels];
     std::fill(trans, trans + kTilePixels, T(1));
-    std::fill(last_k, last_k + kTilePixels, 0);
+    std::fill(last_k, last_k + kTilePixels, MI(0));
     int32_t max_last = 0;
     for (int py = y0; py <= y1; ++py)
       for (int px = x0; px <= x1; ++px) {
-        const int p = (py - y0) * kTile + (px - x0);
-        last_k[p] = last[static_cast<int64_t>(py) * W + px];
-        max_last = std::max(max_last, last_k[p]);
+        const int32_t l = last[static_cast<int64_t>(py) * W + px];
+        last_k[(py - y0) * kTile + (px - x0)] = static_cast<MI>(l);
+        max_last = std::max(max_last, l);
       }
     const int64_t begin = lists.offsets[tile];
     for (int32_t kk = 0; kk < max_last; ++kk) {
@@ -656,79 +931,44 @@ void Jvp(int64_t n, int64_t F_, int64_t K, int W, int H, const T* means2d, const
       const Splat<T> s = ClipToTile(splats[g], x0, y0, x1, y1);
       if (!s.live) continue;
       const T* f = feats + g * F;
-      const T* cg = coef.data() + static_cast<int64_t>(g) * K * S;
+      const T* cg = coef + static_cast<int64_t>(g) * K * S;
+      const M kth = Bcast<M>(static_cast<MI>(kk));
       for (int py = s.py0; py <= s.py1; ++py) {
-        int lo, hi;
+        int lo, hi, wx[2];
         if (!s.RowSpan(py, &lo, &hi)) continue;
-        const int len = hi - lo + 1;
-        const int row = (py - y0) * kTile + (lo - x0);
         const T dy = T(py) - s.my;
-        // The forward's alpha on this row (same arithmetic, so the same thresholds), and
-        // which pixels it was blended into. Pixels it was not blended into get zeros, so
-        // the tangent loops below need no branches; `use` still selects, so that a NaN of
-        // an unused pixel (NaN features) does not leak into it.
-        T r_dx[kTile], r_gm[kTile], r_rm[kTile], r_al[kTile], r_tb[kTile], r_use[kTile];
-        int nuse = 0;
-        for (int i = 0; i < len; ++i) {
-          const T dx = T(lo + i) - s.mx;
-          const T power = T(-0.5) * (s.a * dx * dx + s.c * dy * dy) - s.b * dx * dy;
-          const T gauss = power > T(0) ? T(0) : ExpNonPositive(std::min(power, T(0)));
-          const T raw = s.o * gauss;
-          const T alpha = std::min(T(kMaxAlpha), raw);
-          const bool use = kk < last_k[row + i] && !(alpha < T(kMinAlpha));
-          const bool pass = use && raw <= T(kMaxAlpha);  // the clamp's derivative, as in the backward
-          r_dx[i] = dx;
-          r_gm[i] = pass ? gauss : T(0);
-          r_rm[i] = pass ? raw : T(0);
-          r_al[i] = use ? alpha : T(0);
-          r_tb[i] = use ? trans[row + i] : T(0);
-          r_use[i] = use ? T(1) : T(0);
-          nuse += use;
-        }
-        if (nuse == 0) continue;
-        for (int64_t k = 0; k < K; ++k) {
-          const T* q = cg + k * S;
-          const T A = q[0], Cy = q[2] * dy + q[3], By = (q[1] * dy + q[4]) * dy, dop = q[5];
-          T* __restrict dTk = dT + k * kTilePixels + row;
-          T* __restrict dak = dacc + k * F * kTilePixels + row;
-          if constexpr (kF == 4) {
-            // Spelled out with the features in registers: the loop vectorises over the row.
-            const T q0 = q[6], q1 = q[7], q2 = q[8], q3 = q[9], f0 = f[0], f1 = f[1], f2 = f[2], f3 = f[3];
-            T* __restrict da0 = dak;
-            T* __restrict da1 = dak + kTilePixels;
-            T* __restrict da2 = dak + 2 * kTilePixels;
-            T* __restrict da3 = dak + 3 * kTilePixels;
-            for (int i = 0; i < len; ++i) {
-              const T dx = r_dx[i];
-              const T dal = dop * r_gm[i] + r_rm[i] * ((A * dx + Cy) * dx + By);
-              const T tb = r_tb[i], al = r_al[i], dtb = dTk[i];
-              const T dw = dal * tb + al * dtb;  // d (alpha T)
-              const T w = al * tb;
-              const bool use = r_use[i] != T(0);
-              da0[i] += use ? q0 * w + f0 * dw : T(0);
-              da1[i] += use ? q1 * w + f1 * dw : T(0);
-              da2[i] += use ? q2 * w + f2 * dw : T(0);
-              da3[i] += use ? q3 * w + f3 * dw : T(0);
-              dTk[i] = use ? dtb * (T(1) - al) - tb * dal : dtb;
+        for (int v = 0, nw = Windows(lo, hi, x0, wx); v < nw; ++v) {
+          const Window<T> win = EvalWindow(s, dy, wx[v], lo, hi);
+          const int p = (py - y0) * kTile + (wx[v] - x0);
+          // The forward's alpha here (same arithmetic, so the same thresholds), and which
+          // pixels it was blended into.
+          const V raw = s.o * win.gauss;
+          const V alpha = Min<T>(raw, T(kMaxAlpha));
+          const M use = win.span & (kth < Load<M>(last_k + p)) & ~(alpha < T(kMinAlpha));
+          if (!AnyLane(use)) continue;
+          const M pass = use & (raw <= T(kMaxAlpha));  // the clamp's derivative, as in the backward
+          const V gm = pass ? win.gauss : zero, rm = pass ? raw : zero;
+          const V t = Load<V>(trans + p);
+          const V al = use ? alpha : zero, tb = use ? t : zero;
+          const V w = al * tb, dx = win.dx;
+          for (int64_t k = 0; k < K; ++k) {
+            const T* q = cg + k * S;
+            const T A = q[0], Cy = q[2] * dy + q[3], By = (q[1] * dy + q[4]) * dy, dop = q[5];
+            T* dTk = dT + k * kTilePixels + p;
+            const V dal = dop * gm + rm * ((A * dx + Cy) * dx + By);
+            const V dtb = Load<V>(dTk);
+            const V dw = dal * tb + al * dtb;  // d (alpha T)
+            T* dak = dacc + k * F * kTilePixels + p;
+            for (int64_t j = 0; j < F; ++j) {
+              const V d = Load<V>(dak + j * kTilePixels);
+              Store(dak + j * kTilePixels, use ? d + (q[6 + j] * w + f[j] * dw) : d);
             }
-          } else {
-            for (int i = 0; i < len; ++i) {
-              const T dx = r_dx[i];
-              const T dal = dop * r_gm[i] + r_rm[i] * ((A * dx + Cy) * dx + By);
-              const T tb = r_tb[i], al = r_al[i], dtb = dTk[i];
-              const T dw = dal * tb + al * dtb;
-              const T w = al * tb;
-              const bool use = r_use[i] != T(0);
-              for (int64_t j = 0; j < F; ++j) dak[j * kTilePixels + i] += use ? q[6 + j] * w + f[j] * dw : T(0);
-              dTk[i] = use ? dtb * (T(1) - al) - tb * dal : dtb;
-            }
+            Store(dTk, use ? dtb * (T(1) - al) - tb * dal : dtb);
           }
+          Store(trans + p, use ? tb * (T(1) - al) : t);
         }
-        for (int i = 0; i < len; ++i)
-          if (r_use[i] != T(0)) trans[row + i] = r_tb[i] * (T(1) - r_al[i]);
       }
     }
-    const int64_t HW = static_cast<int64_t>(H) * W;
     for (int64_t k = 0; k < K; ++k)
       for (int py = y0; py <= y1; ++py)
         for (int px = x0; px <= x1; ++px) {
@@ -741,7 +981,7 @@ void Jvp(int64_t n, int64_t F_, int64_t K, int W, int H, const T* means2d, const
 }
 
 // ---------------------------------------------------------------------------------------
-// FFI handlers
+// FFI handlers (XLA's intra-op thread pool comes as the first context argument)
 
 template <typename T, typename... Args>
 void ForwardDispatch(int64_t n, int64_t F, Args... args) {
@@ -813,11 +1053,12 @@ ffi::Error CheckJvpShapes(const ffi::AnyBuffer& means2d, const ffi::AnyBuffer& c
   return ffi::Error::Success();
 }
 
-ffi::Error ForwardImpl(ffi::AnyBuffer means2d, ffi::AnyBuffer conics, ffi::AnyBuffer opac, ffi::AnyBuffer feats,
+ffi::Error ForwardImpl(ffi::ThreadPool xla_pool, ffi::AnyBuffer means2d, ffi::AnyBuffer conics, ffi::AnyBuffer opac, ffi::AnyBuffer feats,
                        ffi::AnyBuffer depths, ffi::Buffer<ffi::S32> rects, int64_t width, int64_t height,
                        ffi::Result<ffi::AnyBuffer> out, ffi::Result<ffi::AnyBuffer> final_t,
                        ffi::Result<ffi::Buffer<ffi::S32>> last, ffi::Result<ffi::Buffer<ffi::S32>> n_touched,
                        ffi::Result<ffi::Buffer<ffi::S32>> order) {
+  const Pool pool(&xla_pool);
   int64_t n, F;
   if (auto e = CheckShapes(means2d, conics, opac, feats, depths, rects, &n, &F); !e.success()) return e;
   if (width <= 0 || height <= 0) return ffi::Error::InvalidArgument("image size must be positive");
@@ -826,22 +1067,23 @@ ffi::Error ForwardImpl(ffi::AnyBuffer means2d, ffi::AnyBuffer conics, ffi::AnyBu
     ForwardDispatch<float>(n, F, W, H, means2d.typed_data<float>(), conics.typed_data<float>(), opac.typed_data<float>(),
                    feats.typed_data<float>(), depths.typed_data<float>(), rects.typed_data(),
                    out->typed_data<float>(), final_t->typed_data<float>(), last->typed_data(),
-                   n_touched->typed_data(), order->typed_data());
+                   n_touched->typed_data(), order->typed_data(), pool);
   } else {
     ForwardDispatch<double>(n, F, W, H, means2d.typed_data<double>(), conics.typed_data<double>(),
                     opac.typed_data<double>(), feats.typed_data<double>(), depths.typed_data<double>(),
                     rects.typed_data(), out->typed_data<double>(), final_t->typed_data<double>(),
-                    last->typed_data(), n_touched->typed_data(), order->typed_data());
+                    last->typed_data(), n_touched->typed_data(), order->typed_data(), pool);
   }
   return ffi::Error::Success();
 }
 
-ffi::Error BackwardImpl(ffi::AnyBuffer means2d, ffi::AnyBuffer conics, ffi::AnyBuffer opac, ffi::AnyBuffer feats,
+ffi::Error BackwardImpl(ffi::ThreadPool xla_pool, ffi::AnyBuffer means2d, ffi::AnyBuffer conics, ffi::AnyBuffer opac, ffi::AnyBuffer feats,
                         ffi::AnyBuffer depths, ffi::Buffer<ffi::S32> rects, ffi::Buffer<ffi::S32> order,
                         ffi::AnyBuffer final_t, ffi::Buffer<ffi::S32> last, ffi::AnyBuffer g_out,
                         ffi::AnyBuffer g_alpha, int64_t width, int64_t height,
                         ffi::Result<ffi::AnyBuffer> g_means2d, ffi::Result<ffi::AnyBuffer> g_conics,
                         ffi::Result<ffi::AnyBuffer> g_opac, ffi::Result<ffi::AnyBuffer> g_feats) {
+  const Pool pool(&xla_pool);
   int64_t n, F;
   if (auto e = CheckShapes(means2d, conics, opac, feats, depths, rects, &n, &F); !e.success()) return e;
   const int W = static_cast<int>(width), H = static_cast<int>(height);
@@ -852,22 +1094,23 @@ ffi::Error BackwardImpl(ffi::AnyBuffer means2d, ffi::AnyBuffer conics, ffi::AnyB
                     feats.typed_data<float>(), rects.typed_data(), order.typed_data(),
                     final_t.typed_data<float>(), last.typed_data(), g_out.typed_data<float>(),
                     g_alpha.typed_data<float>(), g_means2d->typed_data<float>(), g_conics->typed_data<float>(),
-                    g_opac->typed_data<float>(), g_feats->typed_data<float>());
+                    g_opac->typed_data<float>(), g_feats->typed_data<float>(), pool);
   } else {
     BackwardDispatch<double>(n, F, W, H, means2d.typed_data<double>(), conics.typed_data<double>(),
                      opac.typed_data<double>(), feats.typed_data<double>(), rects.typed_data(),
                      order.typed_data(), final_t.typed_data<double>(), last.typed_data(),
                      g_out.typed_data<double>(), g_alpha.typed_data<double>(), g_means2d->typed_data<double>(),
-                     g_conics->typed_data<double>(), g_opac->typed_data<double>(), g_feats->typed_data<double>());
+                     g_conics->typed_data<double>(), g_opac->typed_data<double>(), g_feats->typed_data<double>(), pool);
   }
   return ffi::Error::Success();
 }
 
-ffi::Error JvpImpl(ffi::AnyBuffer means2d, ffi::AnyBuffer conics, ffi::AnyBuffer opac, ffi::AnyBuffer feats,
+ffi::Error JvpImpl(ffi::ThreadPool xla_pool, ffi::AnyBuffer means2d, ffi::AnyBuffer conics, ffi::AnyBuffer opac, ffi::AnyBuffer feats,
                    ffi::Buffer<ffi::S32> rects, ffi::Buffer<ffi::S32> order, ffi::Buffer<ffi::S32> last,
                    ffi::AnyBuffer t_means2d, ffi::AnyBuffer t_conics, ffi::AnyBuffer t_opac, ffi::AnyBuffer t_feats,
                    int64_t width, int64_t height, ffi::Result<ffi::AnyBuffer> d_out,
                    ffi::Result<ffi::AnyBuffer> d_alpha) {
+  const Pool pool(&xla_pool);
   int64_t n, F, K;
   if (auto e = CheckJvpShapes(means2d, conics, opac, feats, rects, order, t_means2d, t_conics, t_opac, t_feats, &n,
                               &F, &K);
@@ -883,13 +1126,13 @@ ffi::Error JvpImpl(ffi::AnyBuffer means2d, ffi::AnyBuffer conics, ffi::AnyBuffer
     JvpDispatch<float>(n, F, K, W, H, means2d.typed_data<float>(), conics.typed_data<float>(), opac.typed_data<float>(),
                        feats.typed_data<float>(), rects.typed_data(), order.typed_data(), last.typed_data(),
                        t_means2d.typed_data<float>(), t_conics.typed_data<float>(), t_opac.typed_data<float>(),
-                       t_feats.typed_data<float>(), d_out->typed_data<float>(), d_alpha->typed_data<float>());
+                       t_feats.typed_data<float>(), d_out->typed_data<float>(), d_alpha->typed_data<float>(), pool);
   } else {
     JvpDispatch<double>(n, F, K, W, H, means2d.typed_data<double>(), conics.typed_data<double>(),
                         opac.typed_data<double>(), feats.typed_data<double>(), rects.typed_data(), order.typed_data(),
                         last.typed_data(), t_means2d.typed_data<double>(), t_conics.typed_data<double>(),
                         t_opac.typed_data<double>(), t_feats.typed_data<double>(), d_out->typed_data<double>(),
-                        d_alpha->typed_data<double>());
+                        d_alpha->typed_data<double>(), pool);
   }
   return ffi::Error::Success();
 }
@@ -897,9 +1140,9 @@ ffi::Error JvpImpl(ffi::AnyBuffer means2d, ffi::AnyBuffer conics, ffi::AnyBuffer
 }  // namespace udgs
 
 XLA_FFI_DEFINE_HANDLER_SYMBOL(UdgsRasterizeForwardCpu, udgs::ForwardImpl,
-                              UDGS_RASTERIZE_FORWARD_SIGNATURE(ffi::Ffi::Bind()));
+                              UDGS_RASTERIZE_FORWARD_SIGNATURE(ffi::Ffi::Bind().Ctx<ffi::ThreadPool>()));
 
 XLA_FFI_DEFINE_HANDLER_SYMBOL(UdgsRasterizeBackwardCpu, udgs::BackwardImpl,
-                              UDGS_RASTERIZE_BACKWARD_SIGNATURE(ffi::Ffi::Bind()));
+                              UDGS_RASTERIZE_BACKWARD_SIGNATURE(ffi::Ffi::Bind().Ctx<ffi::ThreadPool>()));
 
-XLA_FFI_DEFINE_HANDLER_SYMBOL(UdgsRasterizeJvpCpu, udgs::JvpImpl, UDGS_RASTERIZE_JVP_SIGNATURE(ffi::Ffi::Bind()));
+XLA_FFI_DEFINE_HANDLER_SYMBOL(UdgsRasterizeJvpCpu, udgs::JvpImpl, UDGS_RASTERIZE_JVP_SIGNATURE(ffi::Ffi::Bind().Ctx<ffi::ThreadPool>()));

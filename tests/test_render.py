@@ -417,3 +417,24 @@ def test_backward_is_deterministic():
     a, b = f(*args), f(*args)
     for x, y in zip(a, b):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def test_results_do_not_depend_on_thread_count(monkeypatch):
+    """Tiles are handed out dynamically, yet forward, backward and JVP are bit for bit the
+    same on 1, 2 or 3 threads: each (tile, Gaussian) pair has its own gradient slot and the
+    slots are summed per Gaussian in tile order (UDGS_NUM_THREADS is read on every call)."""
+    scene = random_scene(32, n=400, dtype=np.float32, spread=1.5)
+    w = _weights(32, jnp.float32)
+    args = (*scene, jnp.zeros(6, jnp.float32), jnp.eye(4, dtype=jnp.float32))
+    g = jax.jit(jax.grad(functools.partial(_loss, render, w), argnums=(0, 1, 3, 4, 5)))
+    fwd = jax.jit(lambda *a: render(*a[:5], CAM, retract(a[5], a[6])))
+    jvp = jax.jit(lambda *a: jax.jvp(lambda t: render(*a[:5], CAM, retract(t, a[6])).color, (a[5],),
+                                     (jnp.ones(6, jnp.float32),))[1])
+    results = []
+    for threads in ("1", "2", "3"):
+        monkeypatch.setenv("UDGS_NUM_THREADS", threads)
+        o = fwd(*args)
+        results.append([o.color, o.depth, o.alpha, o.n_touched, *g(*args), jvp(*args)])
+    for other in results[1:]:
+        for x, y in zip(results[0], other):
+            np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
