@@ -32,6 +32,18 @@ target_link_libraries(_rasterizer_cpu PRIVATE Threads::Threads)
 # Editable (in-place) installs load the module straight from the source tree.
 set_target_properties(_rasterizer_cpu PROPERTIES LIBRARY_OUTPUT_DIRECTORY "${CMAKE_CURRENT_SOURCE_DIR}/udgs_jax/splatting")
 install(TARGETS _rasterizer_cpu LIBRARY DESTINATION udgs_jax/splatting)
+# The generic vectors of the kernel pass by value in inlined helpers only; GCC's notes on
+# the vector ABI across GCC versions do not apply.
+if(CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
+  target_compile_options(_rasterizer_cpu PRIVATE -Wno-psabi)
+endif()
+
+# Order statistics by selection for the IQR depth filter (udgs_jax/depth/iqr.py).
+python_add_library(_iqr_cpu MODULE WITH_SOABI ffi/iqr_cpu.cc)
+target_include_directories(_iqr_cpu PRIVATE "${XLA_FFI_INCLUDE_DIR}")
+target_compile_options(_iqr_cpu PRIVATE -O2 -Wall)
+set_target_properties(_iqr_cpu PROPERTIES LIBRARY_OUTPUT_DIRECTORY "${CMAKE_CURRENT_SOURCE_DIR}/udgs_jax/depth")
+install(TARGETS _iqr_cpu LIBRARY DESTINATION udgs_jax/depth)
 
 # ---------------------------------------------------------------------------------------
 # CUDA rasterizer (ffi/rasterize_cuda.cu): built when nvcc is found, registered by
