@@ -129,3 +129,20 @@ def test_insertion_mask():
     rv = np.ones((4, 4), bool)
     rv[3, 3] = False
     assert not insertion_mask(d, valid, alpha, dr * alpha, 0.5, 0.1, rv)[3, 3]
+
+
+def test_depth_edges_split_below_cell_min():
+    """A silhouette inside a smallest cell: without splitting further, one Gaussian would
+    carry the mean colour of both sides at the median depth (a floater seen from elsewhere)."""
+    depth = np.full((48, 64), 3.0, np.float32)
+    depth[:, 33:] = 1.5  # the edge runs through the 2x2 cells over columns 32-33
+    rgb = np.full((48, 64, 3), 0.2, np.float32)
+    rgb[:, 33:] = 0.8
+    new = seed_gaussians(rgb, depth, np.ones((48, 64), bool), CAM, np.eye(4), cell_max=4, cell_min=2)
+    z = new["means"][:, 2]
+    c = new["colors"][:, 0]
+    np.testing.assert_allclose(c[np.isclose(z, 3.0)], 0.2, atol=1e-6)  # no mixed colours at either depth
+    np.testing.assert_allclose(c[np.isclose(z, 1.5)], 0.8, atol=1e-6)
+    assert set(np.round(z, 3)) == {3.0, 1.5}
+    old = seed_gaussians(rgb, depth, np.ones((48, 64), bool), CAM, np.eye(4), cell_max=4, cell_min=2, edges_to_pixels=False)
+    assert np.any(np.abs(old["colors"][:, 0] - 0.5) < 0.01)  # the mixed cell it would have made

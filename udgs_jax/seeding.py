@@ -8,8 +8,8 @@ optimisation at all: experiments/results/map_fidelity.md):
 * **An adaptive quadtree of cells** instead of a uniform grid: a cell of ``cell_max``
   pixels is split into four while its colours vary by more than ``color_tol`` (standard
   deviation) or its depths by more than ``depth_tol`` (relative range), down to
-  ``cell_min``. Flat walls get a few large Gaussians, texture and depth edges many small
-  ones. Each Gaussian takes the *mean* colour and the *median* depth of its cell, sits at
+  ``cell_min`` (depth edges down to single pixels). Flat walls get a few large Gaussians,
+  texture and depth edges many small ones. Each Gaussian takes the *mean* colour and the *median* depth of its cell, sits at
   the back-projected centroid of the cell's pixels and has an isotropic scale of
   ``scale_mult * cell * z / f``, so that neighbouring splats overlap and leave no dots.
 * **Opaque splats** (``opacity`` 0.95 rather than the paper's 0.5): at 0.5 the patch
@@ -101,6 +101,7 @@ def seed_gaussians(
     scale_mult: float = 0.6,
     opacity: float = 0.95,
     fill_holes: bool = True,
+    edges_to_pixels: bool = True,
 ) -> dict:
     """New Gaussians for the pixels of a keyframe that ``need`` them, on a quadtree of cells.
 
@@ -116,6 +117,8 @@ def seed_gaussians(
         scale_mult: isotropic scale = ``scale_mult * cell * z / f``.
         opacity: initial opacity.
         fill_holes: seed invalid-depth pixels too, at depths from :func:`fill_depth_holes`.
+        edges_to_pixels: cells across a depth edge keep splitting below ``cell_min``, down to
+            single pixels.
     Returns:
         numpy arrays ``means [M, 3], log_scales [M, 3], quats [M, 4], colors [M, 3],
         opacity_logits [M]`` (float32) and ``filled [M]`` bool (seeded at a filled depth).
@@ -147,7 +150,7 @@ def seed_gaussians(
     open_ = np.ones((Hp // cell_max, Wp // cell_max), bool)  # cells not yet emitted
     s = cell_max
     while True:
-        last = s == cell_min
+        last = s == 1 or (s == cell_min and not edges_to_pixels)
         mean, std, n = _cell_stats(img_p, ok_p, s)
         uv, _, _ = _cell_stats(geo, ok_p, s)
         hb, wb = Hp // s, Wp // s
@@ -161,7 +164,10 @@ def seed_gaussians(
                 zmed = np.nanmedian(zb, -1)
                 zrng = (np.nanmax(zb, -1) - np.nanmin(zb, -1)) / np.maximum(zmed, 1e-6)
         fb = fill_p.reshape(hb, s, wb, s).any((1, 3))
-        split = (std > color_tol) | (np.nan_to_num(zrng) > depth_tol)
+        depth_split = np.nan_to_num(zrng) > depth_tol
+        # colour splits stop at cell_min; depth edges go on down to single pixels, so that
+        # no Gaussian mixes a silhouette's colours at one of its depths (a floater elsewhere)
+        split = depth_split if s <= cell_min else (std > color_tol) | depth_split
         emit = open_ & has & (last | ~split)
         jb, ib = np.nonzero(emit)
         out["u"].append(uv[jb, ib, 0])
