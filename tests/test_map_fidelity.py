@@ -48,3 +48,23 @@ def test_colour_pushed_past_the_clip_gets_stuck_unless_projected(project):
         assert err < 0.05, err
     else:
         assert err > 0.1, err  # stuck bright
+
+
+def test_dssim_loss_is_the_evaluation_ssim():
+    """The mapping loss's fast SSIM (banded matrix blur) equals the evaluation SSIM
+    (skimage's definition), and its gradient matches finite differences."""
+    import jax
+
+    from udgs_jax.eval import ssim
+    from udgs_jax.slam.losses import dssim, ssim_map
+
+    a = jax.random.uniform(jax.random.PRNGKey(0), (30, 40, 3))
+    b = jnp.clip(a + 0.1 * jax.random.normal(jax.random.PRNGKey(1), (30, 40, 3)), 0, 1)
+    np.testing.assert_allclose(ssim_map(a, b), ssim(a, b, return_map=True), atol=1e-5)
+    valid = jnp.ones((30, 40), bool)
+    np.testing.assert_allclose(1.0 - dssim(a, b, valid), ssim(a, b), atol=1e-5)
+    d = jax.random.normal(jax.random.PRNGKey(2), a.shape)
+    g = jax.grad(lambda x: dssim(x, b, valid))(a)
+    eps = 1e-2
+    fd = (dssim(a + eps * d, b, valid) - dssim(a - eps * d, b, valid)) / (2 * eps)
+    np.testing.assert_allclose(jnp.sum(g * d), fd, rtol=2e-2)

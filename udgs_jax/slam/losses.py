@@ -17,8 +17,8 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
-from udgs_jax.eval.image import ssim
 
 
 def scharr_magnitude(grey: jnp.ndarray) -> jnp.ndarray:
@@ -64,10 +64,85 @@ def tracking_loss(out, rgb, depth, depth_valid, rgb_mask, exposure, lam: float, 
     return lam * e_pho + (1.0 - lam) * e_geo
 
 
+def tracking_residuals(color, depth_render, alpha, rgb, depth, depth_valid, rgb_mask, exposure, lam: float,
+                       alpha_depth: float):
+    """The per-pixel residuals of :func:`tracking_loss` and the weights that make it their sum.
+
+    Args: the render at the pose (``color [H, W, 3]``, ``depth_render [H, W]`` = D_hat,
+    ``alpha [H, W]``) and the target as :func:`tracking_loss` takes it.
+    Returns ``(r, c)``, both ``[H, W, 4]`` (3 colour channels, then depth): ``r`` the
+    residuals ``alpha (exp(a) C + b - I)`` and ``D_hat / alpha - D``, zero off their masks;
+    ``c`` the constant weights with ``sum(c |r|) == tracking_loss`` (``lam / (3 n_pho)`` on
+    ``rgb_mask``, ``(1 - lam) / n_geo`` on valid depth with ``alpha > alpha_depth``, else 0).
+    The masks and the normalisers depend on the primal only (no derivative), so that
+    ``jax.jvp`` of this function is the Jacobian a Gauss-Newton step needs.
+    """
+    img = apply_exposure(color, exposure)
+    dmask = depth_valid & (alpha > alpha_depth)
+    d_exp = depth_render / jnp.maximum(alpha, 1e-6)
+    r_pho = jnp.where(rgb_mask[..., None], alpha[..., None] * (img - rgb), 0.0)
+    r_geo = jnp.where(dmask, d_exp - depth, 0.0)
+    n_pho = jnp.maximum(jnp.sum(rgb_mask), 1).astype(r_pho.dtype)
+    n_geo = jnp.maximum(jnp.sum(dmask), 1).astype(r_pho.dtype)
+    c_pho = jnp.where(rgb_mask, lam / (3.0 * n_pho), 0.0)
+    c_geo = jnp.where(dmask, (1.0 - lam) / n_geo, 0.0)
+    r = jnp.concatenate([r_pho, r_geo[..., None]], -1)
+    c = jnp.concatenate([jnp.broadcast_to(c_pho[..., None], r_pho.shape), c_geo[..., None]], -1)
+    return r, jax.lax.stop_gradient(c.astype(r.dtype))
+
+
+def huber_cost(r: jnp.ndarray, c: jnp.ndarray, k: jnp.ndarray) -> jnp.ndarray:
+    """``sum c h_k(r)`` with the Huber function scaled to slope 1: ``h_k(r) = r^2 / (2k)`` for
+    ``|r| <= k``, else ``|r| - k / 2``. As ``k -> 0`` it is ``sum c |r|``, the L1 tracking loss;
+    ``k`` (broadcast against ``r``) is where the quadratic core ends."""
+    a = jnp.abs(r)
+    return jnp.sum(c * jnp.where(a <= k, 0.5 * r * r / k, a - 0.5 * k))
+
+
+def huber_weights(r: jnp.ndarray, c: jnp.ndarray, k: jnp.ndarray) -> jnp.ndarray:
+    """IRLS weights of :func:`huber_cost`: ``c / max(|r|, k)``, so that ``weights * r`` is its
+    gradient w.r.t. ``r`` (an outlier's pull is bounded by ``c``, as in L1)."""
+    return c / jnp.maximum(jnp.abs(r), k)
+
+
+def _gaussian_window(size: int = 11, sigma: float = 1.5) -> np.ndarray:
+    x = np.arange(size, dtype=np.float64) - (size - 1) / 2
+    g = np.exp(-0.5 * (x / sigma) ** 2)
+    return (g / g.sum()).astype(np.float32)
+
+
+def _band(n: int, g: np.ndarray) -> np.ndarray:
+    """``[n - k + 1, n]`` matrix whose rows are the 'valid' positions of the window ``g``."""
+    k = len(g)
+    m = np.zeros((n - k + 1, n), np.float32)
+    for i in range(n - k + 1):
+        m[i, i:i + k] = g
+    return m
+
+
+def ssim_map(img: jnp.ndarray, ref: jnp.ndarray, win: int = 11, sigma: float = 1.5) -> jnp.ndarray:
+    """SSIM map ``[H - win + 1, W - win + 1, C]`` of ``[H, W, C]`` images in [0, 1]: the same
+    statistics as :func:`udgs_jax.eval.ssim` (Gaussian window, population covariance).
+
+    The five local moments are blurred together as two banded matrix products (one per
+    image axis): on XLA's CPU backend these run forward and backward 5-10x faster than
+    shifted slices or a depthwise convolution, and a mapping loss evaluates this hundreds
+    of times a run."""
+    H, W, C = img.shape
+    g = _gaussian_window(win, sigma)
+    bh, bw = jnp.asarray(_band(H, g), img.dtype), jnp.asarray(_band(W, g), img.dtype)
+    x = jnp.concatenate([img, ref, img * img, ref * ref, img * ref], -1)  # [H, W, 5C]
+    x = jnp.einsum("jw,iwc->ijc", bw, jnp.einsum("ih,hwc->iwc", bh, x))
+    mu_x, mu_y, exx, eyy, exy = (x[..., i * C:(i + 1) * C] for i in range(5))
+    c1, c2 = 0.01**2, 0.03**2
+    sxx, syy, sxy = exx - mu_x**2, eyy - mu_y**2, exy - mu_x * mu_y
+    return ((2 * mu_x * mu_y + c1) * (2 * sxy + c2)) / ((mu_x**2 + mu_y**2 + c1) * (sxx + syy + c2))
+
+
 def dssim(img: jnp.ndarray, ref: jnp.ndarray, valid: jnp.ndarray) -> jnp.ndarray:
     """``1 - SSIM`` (11x11 Gaussian window, sigma 1.5) averaged over window centres in ``valid``:
     the structural term of the 3DGS loss, which rewards sharp edges that L1 alone blurs."""
-    s = ssim(img, ref, return_map=True)  # [H - 10, W - 10, 3]
+    s = ssim_map(img, ref)  # [H - 10, W - 10, 3]
     v = valid[5:-5, 5:-5]
     return 1.0 - _masked_mean(s.mean(-1), v)
 
