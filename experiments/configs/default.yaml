@@ -32,13 +32,15 @@ track_method: 'adam'
 # Maximum linearisations (renders with 6 pose tangents) per frame with track_method 'gn'.
 track_gn_iters: 8
 # 'gn' stops when the norm of the pose step [rho (m), theta (rad)] falls below this.
-track_gn_eps: 0.0001
+track_gn_eps: 0.0005
 # ... or when an accepted step lowers the robust cost by less than this fraction.
-track_gn_rtol: 0.0001
+track_gn_rtol: 0.001
+# With track_scale < 1, 'gn' then refines at full resolution with at most this many linearisations (coarse to fine; 0 = off).
+track_gn_fine_iters: 0
 # Initial Levenberg-Marquardt damping mu of (H + mu diag H) delta = -g (adapted per step).
 track_lm_damping: 0.001
-# 'gn' Huber threshold in robust standard deviations (1.4826 x median |r|, re-estimated at each linearisation, per colour / depth term): least squares inside, L1 (the tracking loss) beyond.
-track_huber: 3.0
+# 'gn' Huber threshold in robust standard deviations (1.4826 x median |r|, re-estimated at each linearisation, per colour / depth term; the first linearisations start at 4 and shrink to it): least squares inside, L1 (the tracking loss) beyond.
+track_huber: 0.5
 # Resolution factor of the tracking renders (1 = full; 0.5 = half width and height; coarse tracking is much cheaper on the CPU).
 track_scale: 1.0
 # Tracking uses the depth term only where rendered opacity exceeds this (MonoGS 0.95).

@@ -37,9 +37,12 @@ DOCS: dict[str, str] = {
     "track_gn_iters": "Maximum linearisations (renders with 6 pose tangents) per frame with track_method 'gn'.",
     "track_gn_eps": "'gn' stops when the norm of the pose step [rho (m), theta (rad)] falls below this.",
     "track_gn_rtol": "... or when an accepted step lowers the robust cost by less than this fraction.",
+    "track_gn_fine_iters": "With track_scale < 1, 'gn' then refines at full resolution with at most this many "
+    "linearisations (coarse to fine; 0 = off).",
     "track_lm_damping": "Initial Levenberg-Marquardt damping mu of (H + mu diag H) delta = -g (adapted per step).",
     "track_huber": "'gn' Huber threshold in robust standard deviations (1.4826 x median |r|, re-estimated at each "
-    "linearisation, per colour / depth term): least squares inside, L1 (the tracking loss) beyond.",
+    "linearisation, per colour / depth term; the first linearisations start at 4 and shrink to it): least squares "
+    "inside, L1 (the tracking loss) beyond.",
     "track_scale": "Resolution factor of the tracking renders (1 = full; 0.5 = half width and height; "
     "coarse tracking is much cheaper on the CPU).",
     "track_alpha_depth": "Tracking uses the depth term only where rendered opacity exceeds this (MonoGS 0.95).",
@@ -131,10 +134,11 @@ class SlamConfig:
     track_lr_exposure: float = 0.01
     track_method: str = "adam"
     track_gn_iters: int = 8
-    track_gn_eps: float = 1e-4
-    track_gn_rtol: float = 1e-4
+    track_gn_eps: float = 5e-4
+    track_gn_rtol: float = 1e-3
+    track_gn_fine_iters: int = 0
     track_lm_damping: float = 1e-3
-    track_huber: float = 3.0
+    track_huber: float = 0.5
     track_scale: float = 1.0
     track_alpha_depth: float = 0.95
     rgb_grad_mult: float = 1.1

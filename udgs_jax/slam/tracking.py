@@ -1,10 +1,26 @@
 """``track_step``: the whole per-frame pose optimisation in one compiled call.
 
-Adam on the pose tangent ``tau = [rho, theta]`` (``T_cw = Exp(tau) T_init``) and on the
-per-frame affine exposure, inside a ``lax.while_loop`` that stops early when the tangent
-update is small; started from the constant-velocity prediction. Optionally (``track_scale``
-< 1) the renders of the loop are made at a reduced resolution (block-averaged targets, a
-matching camera); the final render that decides visibility is always at full resolution.
+Two optimisers of the pose (``T_cw = Exp(tau) T``, ``tau = [rho, theta]``) and the
+per-frame affine exposure, each inside one ``lax.while_loop``, started from the
+constant-velocity prediction (``track_method``):
+
+* ``'gn'``: Levenberg-Marquardt on the per-pixel residuals of Eq. 10
+  (:func:`~udgs_jax.slam.losses.tracking_residuals`) under a Huber cost whose L1 tail is
+  the tracking loss itself (IRLS weights, a scale-adaptive threshold). Each iteration is
+  one linearisation: forward mode through ``render`` gives the six pose-tangent images in
+  one kernel pass (the projection's tangents written out, ``project_pose_tangents``), the
+  exposure derivatives are analytic (autodiff of the cheap residual function), and the
+  8x8 normal equations ``J^T W J``, ``J^T W r`` are summed over the pixels. A step is
+  tried by linearising at the candidate, whose primal gives the robust cost for the
+  accept test; the damping follows Nielsen's rule, the step length a parabola fit (see
+  :func:`track_gn`); stops when the pose step or the relative cost decrease is small.
+  Optionally the last linearisations are made at full resolution (``track_gn_fine_iters``).
+* ``'adam'``: Adam on ``tau`` and the exposure with per-group learning rates, stopping
+  when the tangent update is small.
+
+Optionally (``track_scale`` < 1) the renders of the loop are made at a reduced resolution
+(block-averaged targets, a matching camera); the final render that decides visibility is
+always at full resolution.
 """
 from __future__ import annotations
 
@@ -18,9 +34,10 @@ import optax
 from udgs_jax.gaussians import activate
 from udgs_jax.geometry import Camera, make_pose, pose_inverse, quat_to_rotmat, retract, rotmat_to_quat
 from udgs_jax.slam.config import SlamConfig
-from udgs_jax.slam.losses import rgb_gradient_mask, tracking_loss
+from udgs_jax.slam.losses import huber_cost, huber_weights, rgb_gradient_mask, tracking_loss, tracking_residuals
 from udgs_jax.slam.state import FrameData, SlamState
-from udgs_jax.splatting import render
+from udgs_jax.splatting import rasterize, render
+from udgs_jax.splatting.projection import project_pose_tangents
 
 
 class TrackInfo(NamedTuple):
@@ -30,7 +47,9 @@ class TrackInfo(NamedTuple):
     ok: pose and loss finite and loss below ``max_track_loss``; visible: [C] bool
     Gaussians blended into the frame at the tracked pose; alpha, depth_render: [H, W]
     full-resolution render at the tracked pose; depth: [H, W] the depth used (after the
-    optional alignment); depth_scale, depth_shift: the alignment applied (1, 0 if none).
+    optional alignment); depth_scale, depth_shift: the alignment applied (1, 0 if none);
+    renders: renders made by the optimiser ('gn': linearisations, i.e. ``iters``, each a
+    render with six tangents; 'adam': ``iters`` forward+backward passes).
     """
 
     pose: jnp.ndarray
@@ -44,6 +63,7 @@ class TrackInfo(NamedTuple):
     depth: jnp.ndarray
     depth_scale: jnp.ndarray
     depth_shift: jnp.ndarray
+    renders: jnp.ndarray = 0
 
 
 def block_camera(cam: Camera, f: int) -> Camera:
@@ -102,6 +122,265 @@ def orthonormalize(T: jnp.ndarray) -> jnp.ndarray:
     return make_pose(quat_to_rotmat(rotmat_to_quat(T[..., :3, :3])), T[..., :3, 3])
 
 
+# ---------------------------------------------------------------------------------------
+# Gauss-Newton / Levenberg-Marquardt
+
+N_GN_PARAMS = 8  # pose tangent (6) + affine exposure (2)
+
+
+def linearize_pose(gs, cam: Camera, T: jnp.ndarray):
+    """The render at ``T`` and its derivatives w.r.t. the left pose tangent at 0.
+
+    ``gs``: ``(means, scales, quats, colors, opacities)`` as ``render`` takes them.
+    Returns ``((color [H, W, 3], depth [H, W], alpha [H, W]), (d_color [6, H, W, 3],
+    d_depth [6, H, W], d_alpha [6, H, W]))``: ``jax.jvp`` of ``render(*gs, cam, Exp(tau) T)``
+    at ``tau = 0`` along the six unit tangents, composed here as ``render`` composes its two
+    stages: the projection's tangents written out (``project_pose_tangents``, about 4x
+    cheaper than autodiff through ``project`` on the CPU) and the tile stage's forward-mode
+    kernel carrying all six in one pass (K = 6); the primal is computed once.
+    """
+    means, scales, quats, colors, opacities = gs
+    dt = jnp.result_type(means, scales, quats, colors, opacities, T)
+    means, scales, quats, colors, opacities, T = (jnp.asarray(x, dt) for x in (means, scales, quats, colors, opacities, T))
+    proj, (t_m2, t_con, t_z) = project_pose_tangents(means, scales, quats, opacities, cam, T, jnp.eye(6, dtype=dt))
+    features = jnp.concatenate([colors, proj.depths[:, None]], axis=-1)
+    t_feat = jnp.concatenate([jnp.zeros((6, *colors.shape), dt), t_z[..., None]], axis=-1)
+    depths, rects = jax.lax.stop_gradient(proj.depths), proj.rects
+
+    def stage(m2, con, feat):
+        ras = rasterize(m2, con, opacities, feat, depths, rects, cam.width, cam.height)
+        return ras.features[..., :3], ras.features[..., 3], ras.alpha
+
+    return jax.vmap(lambda a, b, c: jax.jvp(stage, (proj.means2d, proj.conics, features), (a, b, c)),
+                    out_axes=(None, 0))(t_m2, t_con, t_feat)
+
+
+MAD_TO_SIGMA = 1.4826  # sigma of a normal distribution = 1.4826 x its median absolute deviation
+
+
+def masked_median(x: jnp.ndarray, m: jnp.ndarray, iters: int = 24) -> jnp.ndarray:
+    """Median of the non-negative ``x`` over the mask ``m`` by bisection on the count
+    (``iters`` masked reductions, to ``2^-iters`` of ``max x``): a sort of the ~80k
+    residuals of each linearisation cost 10 ms on the CPU, this 1. NaN if ``m`` is empty."""
+    n = jnp.sum(m)
+    x = jnp.where(m, x, 0.0)
+
+    def body(_, lohi):
+        lo, hi = lohi
+        mid = 0.5 * (lo + hi)
+        below = jnp.sum(m & (x <= mid)) * 2 >= n
+        return jnp.where(below, lo, mid), jnp.where(below, mid, hi)
+
+    lo, hi = jax.lax.fori_loop(0, iters, body, (jnp.zeros((), x.dtype), jnp.max(x)))
+    return jnp.where(n > 0, hi, jnp.nan)
+
+
+def huber_thresholds(r: jnp.ndarray, c: jnp.ndarray, cfg: SlamConfig, mult=None) -> jnp.ndarray:
+    """``[4]`` Huber thresholds of the residual channels (colour x3, depth): ``mult``
+    (default ``track_huber``) robust standard deviations (``1.4826 median |r|``) of each
+    group on its mask.
+
+    Scale-adaptive (as DVO's re-estimated weights): while the pose is off, residuals are
+    large and the cost is close to least squares, whose basin is wide; near the optimum the
+    threshold shrinks and outliers (occlusions, depth edges, specularities) get L1 weight.
+    A fixed small threshold makes the cost L1 on misaligned texture, which is flat there.
+    """
+    a = jnp.abs(r)
+    s_col = masked_median(a[..., :3], c[..., :3] > 0)
+    s_dep = masked_median(a[..., 3], c[..., 3] > 0)
+    mult = cfg.track_huber if mult is None else mult
+    k = mult * MAD_TO_SIGMA * jnp.stack([s_col, s_col, s_col, s_dep])
+    floor = jnp.array([1e-3] * 3 + [1e-4], r.dtype)  # 1/1000 of the colour range; 0.1 mm
+    return jnp.maximum(jnp.where(jnp.isfinite(k), k, 0.0), floor).astype(r.dtype)
+
+
+class GNSystem(NamedTuple):
+    """Normal equations at one linearisation point.
+
+    H: [8, 8] ``J^T W J``; g: [8] ``J^T W r`` (the gradient of ``cost``); k: [4] the Huber
+    thresholds of this point (:func:`huber_thresholds`); cost: the Huber cost
+    ``sum c h_k(r)`` (the GN objective); cost_ref: the same at the thresholds ``k_ref`` of
+    the point this one is a candidate step from (the accept test compares one cost
+    function); loss: ``sum c |r|`` (= ``tracking_loss``). Parameter order:
+    ``[rho (3), theta (3), a, b]``.
+    """
+
+    H: jnp.ndarray
+    g: jnp.ndarray
+    k: jnp.ndarray
+    cost: jnp.ndarray
+    cost_ref: jnp.ndarray
+    loss: jnp.ndarray
+
+
+def residual_jacobian(images, d_images, exposure, fr: FrameData, rgb_mask, cfg: SlamConfig):
+    """Residuals ``r``, weights ``c`` (``[H, W, 4]``) and ``J = dr / d[tau, a, b]`` ``[8, H, W, 4]``.
+
+    The six pose columns push the render's tangent images through the residual function;
+    the two exposure columns are that function's own derivative (the render does not
+    depend on the exposure), so the expensive forward-mode pass carries six tangents, not 8.
+    """
+    color, depth, alpha = images
+    dt = color.dtype
+
+    def res(col, dep, al, ex):
+        return tracking_residuals(col, dep, al, fr.rgb, fr.depth, fr.depth_valid, rgb_mask, ex,
+                                  cfg.lambda_color, cfg.track_alpha_depth)
+
+    z = lambda x: jnp.zeros((2, *x.shape), dt)  # noqa: E731
+    t_img = [jnp.concatenate([d, z(p)], 0) for d, p in zip(d_images, images)]
+    t_ex = jnp.concatenate([jnp.zeros((6, 2), dt), jnp.eye(2, dtype=dt)], 0)
+    (r, c), (J, _) = jax.vmap(lambda a, b, d, e: jax.jvp(res, (color, depth, alpha, exposure), (a, b, d, e)),
+                              out_axes=(None, 0))(*t_img, t_ex)
+    # residuals off their masks are 0 with weight 0; keep non-finite values (a degenerate
+    # Gaussian) out of the sums
+    ok = jnp.isfinite(r) & jnp.all(jnp.isfinite(J), axis=0)
+    c = jnp.where(ok, c, 0.0)
+    return jnp.where(ok, r, 0.0), c, jnp.where(ok[None], J, 0.0)
+
+
+def normal_equations(r, c, J, k):
+    """``(H [P, P], g [P])`` of the Huber cost at thresholds ``k`` (IRLS): ``J^T W J`` and
+    ``J^T W r`` with ``W = huber_weights``; ``J [P, ...]`` stacks the residual derivatives."""
+    w = huber_weights(r, c, k)
+    Jf = J.reshape(J.shape[0], -1)
+    return (Jf * w.reshape(-1)) @ Jf.T, Jf @ (w * r).reshape(-1)
+
+
+HUBER_START = 4.0  # robust standard deviations of the first linearisation's Huber threshold
+
+
+def huber_schedule(n_lin, cfg: SlamConfig):
+    """Huber threshold (robust standard deviations) of linearisation ``n_lin`` (0-based):
+    ``HUBER_START`` divided by 4 at each linearisation down to ``track_huber``.
+
+    Continuation: IRLS with a small threshold weights the near-zero residuals by ``1 / k``,
+    which overstates the curvature of the L1-like cost many times over (steps far too
+    short while the pose is off); a threshold that starts at least-squares-like and shrinks
+    converges in a few linearisations to the robust cost's minimum.
+    """
+    return jnp.maximum(cfg.track_huber, HUBER_START * 0.25 ** jnp.asarray(n_lin, jnp.float32))
+
+
+def gn_system(gs, cam: Camera, T: jnp.ndarray, exposure: jnp.ndarray, fr: FrameData, rgb_mask,
+              cfg: SlamConfig, huber_mult=None, k_ref=None) -> GNSystem:
+    """Linearise the tracking problem at ``(T, exposure)``: one render with six pose tangents.
+    ``huber_mult``: the Huber threshold in robust standard deviations (``track_huber``);
+    ``k_ref``: thresholds for ``cost_ref`` (default: this point's own)."""
+    images, d_images = linearize_pose(gs, cam, T)
+    r, c, J = residual_jacobian(images, d_images, exposure, fr, rgb_mask, cfg)
+    k = huber_thresholds(r, c, cfg, huber_mult)
+    H, g = normal_equations(r, c, J, k)
+    cost = huber_cost(r, c, k)
+    cost_ref = cost if k_ref is None else huber_cost(r, c, k_ref)
+    return GNSystem(H, g, k, cost, cost_ref, jnp.sum(c * jnp.abs(r)))
+
+
+def lm_step(H: jnp.ndarray, g: jnp.ndarray, mu) -> jnp.ndarray:
+    """Solve ``(H + mu D) delta = -g`` with Marquardt's scaling ``D = diag(H)`` (floored, so
+    that an unobserved parameter, e.g. the exposure with no colour pixels, gets no step)."""
+    d = jnp.diag(H)
+    d = jnp.maximum(d, 1e-6 * jnp.max(d)) + jnp.asarray(1e-30, H.dtype)
+    return jnp.linalg.solve(H + mu * jnp.diag(d) + jnp.diag(1e-7 * d), -g)
+
+
+T_MAX = 2.0  # longest trial step along the LM direction, in units of that step
+
+
+def track_gn(gs, cam: Camera, T0: jnp.ndarray, exposure0: jnp.ndarray, fr: FrameData, rgb_mask,
+             cfg: SlamConfig, max_lin: int | None = None):
+    """Levenberg-Marquardt with step-length control from ``(T0, exposure0)``.
+
+    Returns ``(T, exposure, loss, n_lin)``: the pose, exposure and tracking loss at the
+    last accepted point and the linearisations made (at most ``max_lin``, default
+    ``track_gn_iters``, the first at ``T0`` included); no other render is made.
+
+    Each iteration solves the damped system of the current point for the step ``delta``
+    and linearises at the candidate ``x + t delta``. The candidate's primal gives its Huber
+    cost at the current point's thresholds; it is accepted if that is lower (and its normal
+    equations are the next ones), else the damping grows tenfold and the linearisation was
+    spent on the test. The step length ``t``: Gauss-Newton's curvature ``J^T W J``
+    overstates the cost's wherever the map renders texture and edges the frame does not
+    have (residuals correlated with the second derivative; on fr3_teddy the optimum along
+    the LM step lay at 1.5-4 steps, on the exact synthetic map at 1), so the parabola through the cost at 0 (value, slope)
+    and at the candidate gives the next trial length, in ``[1, T_MAX]`` after an accepted
+    step and ``[0.25, 1]`` after a rejected one. The Huber threshold follows
+    :func:`huber_schedule`. Stops when the accepted step is below ``track_gn_eps``, or
+    lowered the cost by less than ``track_gn_rtol`` (relative) at the final threshold.
+    """
+    dt = T0.dtype
+    max_lin = cfg.track_gn_iters if max_lin is None else max_lin
+    sys0 = gn_system(gs, cam, T0, exposure0, fr, rgb_mask, cfg, huber_schedule(0, cfg))
+
+    def cond(c):
+        n_lin, done = c[0], c[-1]
+        return (~done) & (n_lin < max_lin)
+
+    def body(c):
+        n_lin, T, ex, sys, mu, t, _ = c
+        delta = lm_step(sys.H, sys.g, mu)
+        delta = jnp.where(jnp.all(jnp.isfinite(delta)), delta, 0.0)
+        # no orthonormalize here: a few retractions keep R orthonormal to float precision, and
+        # that projection inside the loop slowed each iteration by ~90 ms on the CPU (measured;
+        # track_step orthonormalizes the result)
+        T_new, ex_new = retract(t * delta[:6], T), ex + t * delta[6:]
+        new = gn_system(gs, cam, T_new, ex_new, fr, rgb_mask, cfg, huber_schedule(n_lin, cfg), k_ref=sys.k)
+        slope, curv = t * (sys.g @ delta), t * t * (delta @ (sys.H @ delta))  # along t delta
+        acc = jnp.isfinite(new.cost_ref) & (new.cost_ref < sys.cost)
+        # the cost along t delta: parabola through (0, cost, slope) and (1, new.cost_ref)
+        k_act = 2.0 * (new.cost_ref - sys.cost - slope)
+        s_opt = jnp.where(k_act > 0, -slope / jnp.maximum(k_act, 1e-30), T_MAX)  # in units of t delta
+        t_next = jnp.where(acc, jnp.clip(t * s_opt, 1.0, T_MAX), jnp.clip(t * s_opt, 0.25, 1.0))
+        gain = (sys.cost - new.cost_ref) / jnp.maximum(-(slope + 0.5 * curv), 1e-30)
+        mu_acc = mu * jnp.maximum(1.0 / 3.0, 1.0 - (2.0 * gain - 1.0) ** 3)
+        step = t * jnp.linalg.norm(delta[:6])
+        final_k = huber_schedule(n_lin - 1, cfg) <= cfg.track_huber  # sys used the final threshold
+        conv = acc & ((step < cfg.track_gn_eps) | (final_k & (sys.cost - new.cost_ref < cfg.track_gn_rtol * sys.cost)))
+        conv = conv | (~acc & (step < cfg.track_gn_eps))  # nothing left to try
+        pick = lambda a, b: jax.tree.map(lambda x, y: jnp.where(acc, x, y), a, b)  # noqa: E731
+        return (n_lin + 1, jnp.where(acc, T_new, T), jnp.where(acc, ex_new, ex), pick(new, sys),
+                jnp.where(acc, mu_acc, 10.0 * mu), t_next, conv)
+
+    c0 = (jnp.asarray(1, jnp.int32), T0, exposure0, sys0, jnp.asarray(cfg.track_lm_damping, dt),
+          jnp.asarray(1.0, dt), jnp.asarray(False))
+    n_lin, T, ex, sys, _, _, _ = jax.lax.while_loop(cond, body, c0)
+    return T, ex, sys.loss, n_lin
+
+
+def track_adam(gs, cam: Camera, T_init: jnp.ndarray, exposure0: jnp.ndarray, fr: FrameData, rgb_mask,
+               cfg: SlamConfig):
+    """Adam on ``(tau, exposure)``; returns ``(T, exposure, loss, iters)``."""
+
+    def loss_fn(p):
+        T = retract(p["tau"], T_init)
+        out = render(*gs, cam, T)
+        return tracking_loss(out, fr.rgb, fr.depth, fr.depth_valid, rgb_mask, p["exposure"],
+                             cfg.lambda_color, cfg.track_alpha_depth)
+
+    lr = {"tau": jnp.array([cfg.track_lr_trans] * 3 + [cfg.track_lr_rot] * 3, jnp.float32),
+          "exposure": jnp.full((2,), cfg.track_lr_exposure, jnp.float32)}
+    opt = optax.scale_by_adam()
+    p0 = {"tau": jnp.zeros((6,), jnp.float32), "exposure": exposure0}
+    grad_fn = jax.value_and_grad(loss_fn)
+
+    def cond(c):
+        i, _, _, unorm, _ = c
+        return (i < cfg.track_iters) & ((i < cfg.track_min_iters) | (unorm >= cfg.track_stop_eps))
+
+    def body(c):
+        i, p, o, _, _ = c
+        loss, gr = grad_fn(p)
+        gr = jax.tree.map(lambda x: jnp.where(jnp.isfinite(x), x, 0.0), gr)
+        u, o = opt.update(gr, o, p)
+        u = jax.tree.map(lambda a, b: -a * b, u, lr)
+        p = optax.apply_updates(p, u)
+        return i + 1, p, o, jnp.linalg.norm(u["tau"]), loss
+
+    c0 = (jnp.asarray(0, jnp.int32), p0, opt.init(p0), jnp.asarray(jnp.inf, jnp.float32), jnp.asarray(0.0, jnp.float32))
+    iters, p, _, _, loss = jax.lax.while_loop(cond, body, c0)
+    return retract(p["tau"], T_init), p["exposure"], loss, iters
+
+
 @functools.partial(jax.jit, static_argnames=("cam", "cfg"))
 def track_step(state: SlamState, frame: FrameData, cam: Camera, cfg: SlamConfig) -> tuple[SlamState, TrackInfo]:
     """Track one frame against the map; returns the new state and :class:`TrackInfo`.
@@ -123,40 +402,27 @@ def track_step(state: SlamState, frame: FrameData, cam: Camera, cfg: SlamConfig)
         depth = jnp.where(frame.depth_valid, s * depth + sh, 0.0)
     frame = frame.replace(depth=depth)
 
+    def level(f: int):
+        fr = downsample(frame, f)
+        return block_camera(cam, f), fr, rgb_gradient_mask(fr.rgb, fr.rgb_valid, cfg.rgb_grad_mult)
+
     f = int(round(1.0 / cfg.track_scale))
-    cam_t = block_camera(cam, f)
-    fr = downsample(frame, f)
-    rgb_mask = rgb_gradient_mask(fr.rgb, fr.rgb_valid, cfg.rgb_grad_mult)
+    cam_t, fr, rgb_mask = level(f)
 
-    def loss_fn(p):
-        T = retract(p["tau"], T_init)
-        out = render(*gs, cam_t, T)
-        return tracking_loss(out, fr.rgb, fr.depth, fr.depth_valid, rgb_mask, p["exposure"],
-                             cfg.lambda_color, cfg.track_alpha_depth)
+    if cfg.track_method == "gn" and cfg.track_iters > 0:  # track_iters = 0: no tracking
+        T, exposure, loss, iters = track_gn(gs, cam_t, T_init, state.exposure, fr, rgb_mask, cfg)
+        renders = iters
+        if f > 1 and cfg.track_gn_fine_iters > 0:
+            # coarse to fine: the reduced-resolution objective is biased where the map's
+            # Gaussians are smaller than its pixels (see experiments/results/tracking_gn.md),
+            # so the last linearisations are made at full resolution
+            T, exposure, loss, it2 = track_gn(gs, cam, T, exposure, *level(1)[1:], cfg, cfg.track_gn_fine_iters)
+            iters, renders = iters + it2, renders + it2
+    else:
+        T, exposure, loss, iters = track_adam(gs, cam_t, T_init, state.exposure, fr, rgb_mask, cfg)
+        renders = iters
 
-    lr = {"tau": jnp.array([cfg.track_lr_trans] * 3 + [cfg.track_lr_rot] * 3, jnp.float32),
-          "exposure": jnp.full((2,), cfg.track_lr_exposure, jnp.float32)}
-    opt = optax.scale_by_adam()
-    p0 = {"tau": jnp.zeros((6,), jnp.float32), "exposure": state.exposure}
-    grad_fn = jax.value_and_grad(loss_fn)
-
-    def cond(c):
-        i, _, _, unorm, _ = c
-        return (i < cfg.track_iters) & ((i < cfg.track_min_iters) | (unorm >= cfg.track_stop_eps))
-
-    def body(c):
-        i, p, o, _, _ = c
-        loss, gr = grad_fn(p)
-        gr = jax.tree.map(lambda x: jnp.where(jnp.isfinite(x), x, 0.0), gr)
-        u, o = opt.update(gr, o, p)
-        u = jax.tree.map(lambda a, b: -a * b, u, lr)
-        p = optax.apply_updates(p, u)
-        return i + 1, p, o, jnp.linalg.norm(u["tau"]), loss
-
-    c0 = (jnp.asarray(0, jnp.int32), p0, opt.init(p0), jnp.asarray(jnp.inf, jnp.float32), jnp.asarray(0.0, jnp.float32))
-    iters, p, _, _, loss = jax.lax.while_loop(cond, body, c0)
-
-    T = orthonormalize(retract(p["tau"], T_init))
+    T = orthonormalize(T)
     out = render(*gs, cam, T)
     visible = out.visible & g.active
     ok = jnp.all(jnp.isfinite(T)) & jnp.isfinite(loss) & (loss < cfg.max_track_loss)
@@ -164,10 +430,10 @@ def track_step(state: SlamState, frame: FrameData, cam: Camera, cfg: SlamConfig)
         gmap=g.replace(n_obs=g.n_obs + visible.astype(jnp.int32)),
         pose=T,
         velocity=orthonormalize(T @ pose_inverse(orthonormalize(T_prev))),
-        exposure=p["exposure"],
+        exposure=exposure,
         frame=state.frame + 1,
     )
-    info = TrackInfo(T, loss, iters, ok, visible, out.alpha, out.depth, out.color, depth, s, sh)
+    info = TrackInfo(T, loss, iters, ok, visible, out.alpha, out.depth, out.color, depth, s, sh, renders)
     return new_state, info
 
 

@@ -137,3 +137,107 @@ def project(
     rects = jnp.where(ok[:, None], jnp.stack([x0, y0, x1, y1], -1), 0).astype(jnp.int32)
     radii = jnp.where(ok, radius, 0).astype(jnp.int32)
     return Projected(means2d=means2d, conics=conics, depths=z, radii=radii, rects=rects)
+
+
+def project_pose_tangents(
+    means: jnp.ndarray,
+    scales: jnp.ndarray,
+    quats: jnp.ndarray,
+    opacities: jnp.ndarray,
+    cam: Camera,
+    T_cw: jnp.ndarray,
+    tangents: jnp.ndarray,
+) -> tuple[Projected, tuple[jnp.ndarray, jnp.ndarray, jnp.ndarray]]:
+    """:func:`project` and its derivatives w.r.t. a left pose perturbation, written out.
+
+    ``T = Exp(tau) T_cw`` with ``tau = [rho, theta]``; at ``tau = 0`` a camera-frame point
+    moves by ``rho + theta x p_c`` and the rotation by ``[theta]x R``. The chain rule
+    through the means, the perspective Jacobian (with its field-of-view clamp) and the EWA
+    covariance is written as ``[K, N]``-wise arithmetic: the same numbers as ``jax.jvp`` of
+    ``project`` w.r.t. such a tau (tests/test_tracking.py holds them to it), at a fraction
+    of its cost, because autodiff through ``project`` materialises every intermediate once
+    per tangent while XLA fuses these loops (tracking's K = 6 Jacobian pays for it on
+    every linearisation).
+
+    Args: as :func:`project`, plus ``tangents [K, 6]`` directions ``[rho, theta]``.
+    Returns: ``(project(...), (d_means2d [K, N, 2], d_conics [K, N, 3], d_depths [K, N]))``.
+    """
+    proj = project(means, scales, quats, opacities, cam, T_cw)
+    dtype = means.dtype
+    tangents = jnp.asarray(tangents, dtype)
+    rho, theta = tangents[:, :3], tangents[:, 3:]
+    R, t = T_cw[:3, :3], T_cw[:3, 3]
+    # The primal intermediates, recomputed exactly as project() does (XLA shares them).
+    pc = means @ R.T + t
+    finite = (
+        jnp.all(jnp.isfinite(pc), axis=-1)
+        & jnp.all(jnp.isfinite(scales), axis=-1)
+        & jnp.all(jnp.isfinite(quats), axis=-1)
+        & jnp.isfinite(opacities)
+    )
+    in_front = finite & (pc[:, 2] > NEAR_PLANE)
+    safe_pc = jnp.where(in_front[:, None], pc, jnp.array([0.0, 0.0, 1.0], dtype))
+    safe_scales = jnp.where(in_front[:, None], scales, jnp.ones_like(scales))
+    safe_quats = jnp.where(in_front[:, None], quats, jnp.array([1.0, 0.0, 0.0, 0.0], dtype))
+    x, y, z = safe_pc[:, 0], safe_pc[:, 1], safe_pc[:, 2]
+    inv_z = 1.0 / z
+    tan_x, tan_y = cam.tan_half_fov
+    qx, qy = x * inv_z, y * inv_z
+    tx = jnp.clip(qx, -1.3 * tan_x, 1.3 * tan_x) * z
+    ty = jnp.clip(qy, -1.3 * tan_y, 1.3 * tan_y) * z
+    M = quat_to_rotmat(safe_quats) * safe_scales[:, None, :]
+
+    # Everything below is [K, N] (or [N], [K, 1]) arrays of scalar components: XLA's CPU
+    # backend fuses such elementwise chains into one loop, where [K, N, 3] arrays with a
+    # minor axis of 3 and small reductions ran no faster than autodiff (measured).
+    Mc = [[M[:, i, k] for k in range(3)] for i in range(3)]
+    col = lambda v, i: v[:, i:i + 1]  # noqa: E731  [K, 1]
+    r_x, r_y, r_z, t_x, t_y, t_z = (col(rho, 0), col(rho, 1), col(rho, 2), col(theta, 0), col(theta, 1), col(theta, 2))
+    live = in_front[None, :]
+    # camera-frame point: rho + theta x p_c (culled Gaussians sit at a constant)
+    dx = jnp.where(live, r_x + t_y * z - t_z * y, 0.0)
+    dy = jnp.where(live, r_y + t_z * x - t_x * z, 0.0)
+    dz = jnp.where(live, r_z + t_x * y - t_y * x, 0.0)
+    d_inv_z = -dz * inv_z * inv_z
+    dqx, dqy = dx * inv_z + x * d_inv_z, dy * inv_z + y * d_inv_z
+    # the clamp passes the derivative strictly inside its bounds (lax.clamp's rule)
+    in_x = (qx > -1.3 * tan_x) & (qx < 1.3 * tan_x)
+    in_y = (qy > -1.3 * tan_y) & (qy < 1.3 * tan_y)
+    dtx = jnp.where(in_x, dqx, 0.0) * z + (tx * inv_z) * dz
+    dty = jnp.where(in_y, dqy, 0.0) * z + (ty * inv_z) * dz
+
+    # rows of dR = [theta]x R, component j: [K, 1]
+    dR0 = [-t_z * R[1, j] + t_y * R[2, j] for j in range(3)]
+    dR1 = [t_z * R[0, j] - t_x * R[2, j] for j in range(3)]
+    dR2 = [-t_y * R[0, j] + t_x * R[1, j] for j in range(3)]
+
+    # A = J R: rows a0 = c0 R0 - c2 R2, a1 = e0 R1 - e2 R2, and their tangents
+    c0, c2 = cam.fx * inv_z, cam.fx * tx * inv_z * inv_z
+    e0, e2 = cam.fy * inv_z, cam.fy * ty * inv_z * inv_z
+    dc0 = cam.fx * d_inv_z
+    dc2 = cam.fx * (dtx * inv_z * inv_z + 2.0 * tx * inv_z * d_inv_z)
+    de0 = cam.fy * d_inv_z
+    de2 = cam.fy * (dty * inv_z * inv_z + 2.0 * ty * inv_z * d_inv_z)
+    a0 = [c0 * R[0, j] - c2 * R[2, j] for j in range(3)]
+    a1 = [e0 * R[1, j] - e2 * R[2, j] for j in range(3)]
+    da0 = [dc0 * R[0, j] + c0 * dR0[j] - dc2 * R[2, j] - c2 * dR2[j] for j in range(3)]
+    da1 = [de0 * R[1, j] + e0 * dR1[j] - de2 * R[2, j] - e2 * dR2[j] for j in range(3)]
+    # B = A M (rows b0, b1), Sigma2d = B B^T + 0.3 I = [[a, b], [b, c]]
+    b0 = [sum(a0[i] * Mc[i][k] for i in range(3)) for k in range(3)]
+    b1 = [sum(a1[i] * Mc[i][k] for i in range(3)) for k in range(3)]
+    db0 = [sum(da0[i] * Mc[i][k] for i in range(3)) for k in range(3)]
+    db1 = [sum(da1[i] * Mc[i][k] for i in range(3)) for k in range(3)]
+    a = sum(b0[k] * b0[k] for k in range(3)) + LOW_PASS
+    b = sum(b0[k] * b1[k] for k in range(3))
+    c = sum(b1[k] * b1[k] for k in range(3)) + LOW_PASS
+    da = 2.0 * sum(b0[k] * db0[k] for k in range(3))
+    db = sum(db0[k] * b1[k] + b0[k] * db1[k] for k in range(3))
+    dc = 2.0 * sum(b1[k] * db1[k] for k in range(3))
+    det = a * c - b * b
+    ok = in_front & (det > 0)
+    sd = jnp.where(ok, det, 1.0)
+    dsd = jnp.where(ok[None, :], da * c + a * dc - 2.0 * b * db, 0.0)
+    inv_sd2 = 1.0 / (sd * sd)
+    d_conics = jnp.stack([dc / sd - c * dsd * inv_sd2, -db / sd + b * dsd * inv_sd2, da / sd - a * dsd * inv_sd2], -1)
+    d_means2d = jnp.stack([cam.fx * dqx, cam.fy * dqy], -1)
+    return proj, (d_means2d, d_conics, dz)
