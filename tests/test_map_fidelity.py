@@ -68,3 +68,39 @@ def test_dssim_loss_is_the_evaluation_ssim():
     eps = 1e-2
     fd = (dssim(a + eps * d, b, valid) - dssim(a - eps * d, b, valid)) / (2 * eps)
     np.testing.assert_allclose(jnp.sum(g * d), fd, rtol=2e-2)
+
+
+@pytest.mark.parametrize("lr_exposure", [0.01, 0.0])
+def test_tracked_exposure_absorbs_map_colour_error(lr_exposure):
+    """The images have one and the same exposure, but the map's colours are off (as a map
+    still being fitted is): tracking's affine exposure then explains the colour error
+    instead, keyframes inherit it and mapping fits colours under it, so the colours drift
+    with every keyframe (measured on TUM: 2.3 dB on fr1_xyz). With the exposure fixed
+    (track_lr_exposure 0, the default) nothing can absorb it."""
+    from test_slam import CAM as ROOM, _scene, synthetic_frames
+
+    from udgs_jax import gaussians as G
+    from udgs_jax.slam import track_step
+    from udgs_jax.slam.state import FrameData
+
+    sc = _scene(0)
+    n = len(sc["means"])
+    g = G.empty_map(n)
+    d = G.to_numpy(g)
+    d["active"][:] = True
+    d["means"][:] = sc["means"]
+    d["log_scales"][:] = np.log(sc["scales"])
+    d["colors"][:] = np.clip(sc["colors"] * 0.85 + 0.1, 0, 1)  # the map's colours: off by a gain and an offset
+    d["opacity_logits"][:] = np.log(0.99 / 0.01)
+    fr = synthetic_frames(2)[1]
+    cfg = SlamConfig(progress=False, depth_filter=False, track_iters=60, track_lr_exposure=lr_exposure, lambda_color=0.9)
+    st = init_state(ROOM, cfg, np.linalg.inv(fr.pose_c2w))
+    st = st.replace(gmap=G.from_numpy(d))
+    fd = FrameData(rgb=jnp.asarray(fr.rgb, jnp.float32) / 255.0, depth=jnp.asarray(fr.depth),
+                   depth_valid=jnp.asarray(fr.depth > 0), rgb_valid=jnp.ones(fr.depth.shape, bool))
+    st2, info = track_step(st, fd, ROOM, cfg)
+    a, b = np.asarray(st2.exposure)
+    if lr_exposure > 0:
+        assert abs(a) > 0.03 or abs(b) > 0.03, (a, b)  # a non-zero exposure where there is none
+    else:
+        assert a == 0.0 and b == 0.0

@@ -67,7 +67,7 @@ def synthetic_frames(n: int = 8, seed: int = 0):
 
 FAST = dict(progress=False, init_pose="gt", depth_filter=False, lambda_color=0.3, track_iters=60, track_min_iters=10,
             track_lr_trans=0.003, track_lr_rot=0.003, init_iters=150, map_iters_kf=15, map_iters_frame=1,
-            capacity=8192, kf_max_interval=3, insert_cell_max=2, insert_cell_min=1)
+            capacity=8192, kf_max_interval=3, insert_cell_max=2, insert_cell_min=1, track_scale=1.0)
 
 
 @pytest.fixture(scope="module")
@@ -109,14 +109,17 @@ def test_synthetic_fails_without_tracking(frames):
 
 
 def test_synthetic_fails_without_mapping(frames):
-    """A map that is never optimised (broken mapping) is measurably worse at rendering."""
+    """A map that is never optimised (broken mapping, no closing refinement) is measurably
+    worse at rendering."""
     good = run(frames[:4], SlamConfig(**FAST))
     bad = run(frames[:4], SlamConfig(**{**FAST, "init_iters": 0, "map_iters_kf": 0, "map_iters_frame": 0,
-                                         "lr_colors": 0.0}))
+                                         "final_refine_iters": 0, "lr_colors": 0.0}))
     def err(res):
         out = res.render(frames[0].pose_c2w)
         return np.abs(np.asarray(out.color) - frames[0].rgb / 255.0).mean()
-    assert err(good) < 0.8 * err(bad)
+    # seeding alone already renders the frame well (udgs_jax/seeding.py); mapping still
+    # has to take a measurable part of the remaining error off
+    assert err(good) < 0.9 * err(bad)
 
 
 def test_capacity_growth_in_run(frames, caplog):

@@ -31,7 +31,9 @@ DOCS: dict[str, str] = {
     "track_stop_eps": "Early stop when the norm of the pose-tangent update falls below this.",
     "track_lr_trans": "Adam learning rate of the translation part rho of the pose tangent.",
     "track_lr_rot": "Adam learning rate of the rotation part theta of the pose tangent.",
-    "track_lr_exposure": "Adam learning rate of the per-frame affine exposure (a, b): I' = exp(a) I + b.",
+    "track_lr_exposure": "Adam learning rate of the per-frame affine exposure (a, b): I' = exp(a) I + b. "
+    "0 keeps it fixed: with it on, tracking's exposure absorbs the map's colour error and keyframes "
+    "pass it on to mapping (measured: -2.3 dB on fr1_xyz, see experiments/results/map_fidelity.md).",
     "track_method": "Tracking optimiser: 'gn' (Levenberg-Marquardt on the per-pixel residuals of Eq. 10, "
     "Huber/IRLS, forward-mode Jacobian) or 'adam' (first order, track_iters iterations).",
     "track_gn_iters": "Maximum linearisations (renders with 6 pose tangents) per frame with track_method 'gn'.",
@@ -69,8 +71,6 @@ DOCS: dict[str, str] = {
     "map_latest_view": "Always include the newest keyframe in each mapping iteration.",
     "map_project_colors": "Clip the stored colours to [0, 1] after every mapping step (projected gradient): "
     "a colour pushed past the activation's clip has no gradient and stays a stuck sparkle.",
-    "map_sparse_adam": "Mapping's Adam updates only the Gaussians rendered in the iteration (their moments too), "
-    "as gsplat's sparse Adam; else every Gaussian moves on its stale momentum.",
     "lr_means": "Adam learning rate of the Gaussian means (metres).",
     "lr_scales": "Adam learning rate of the log scales.",
     "lr_quats": "Adam learning rate of the rotation quaternions.",
@@ -126,12 +126,12 @@ class SlamConfig:
     max_depth: float = 10.0
     align_depth: str = "none"
 
-    track_iters: int = 40
+    track_iters: int = 25
     track_min_iters: int = 5
     track_stop_eps: float = 1e-4
     track_lr_trans: float = 0.002
     track_lr_rot: float = 0.003
-    track_lr_exposure: float = 0.01
+    track_lr_exposure: float = 0.0
     track_method: str = "adam"
     track_gn_iters: int = 8
     track_gn_eps: float = 5e-4
@@ -139,12 +139,12 @@ class SlamConfig:
     track_gn_fine_iters: int = 0
     track_lm_damping: float = 1e-3
     track_huber: float = 0.5
-    track_scale: float = 1.0
+    track_scale: float = 0.5
     track_alpha_depth: float = 0.95
     rgb_grad_mult: float = 1.1
     const_velocity: bool = True
     max_track_loss: float = 1.0
-    lambda_color: float = 0.9
+    lambda_color: float = 0.5
 
     kf_iou: float = 0.9
     kf_min_dist: float = 0.05
@@ -154,31 +154,30 @@ class SlamConfig:
     window_overlap_drop: float = 0.3
     n_random_past: int = 2
 
-    init_iters: int = 100
-    map_iters_kf: int = 30
-    map_iters_frame: int = 2
-    final_refine_iters: int = 0
+    init_iters: int = 60
+    map_iters_kf: int = 20
+    map_iters_frame: int = 1
+    final_refine_iters: int = 200
     map_views_per_iter: int = 2
     map_latest_view: bool = True
-    map_project_colors: bool = False
-    map_sparse_adam: bool = False
+    map_project_colors: bool = True
     lr_means: float = 0.0005
     lr_scales: float = 0.005
     lr_quats: float = 0.001
-    lr_colors: float = 0.01
+    lr_colors: float = 0.0025
     lr_opacity: float = 0.05
     lr_kf_pose_mult: float = 0.5
-    optimize_kf_poses: bool = True
+    optimize_kf_poses: bool = False
     isotropy_weight: float = 10.0
     map_alpha_depth: float = 0.0
     map_coverage_weight: float = 0.5
-    map_ssim_weight: float = 0.0
+    map_ssim_weight: float = 0.2
 
     capacity: int = 16384
     kf_capacity: int = 32
     insert_cell_max: int = 4
-    insert_cell_min: int = 1
-    insert_color_tol: float = 0.03
+    insert_cell_min: int = 2
+    insert_color_tol: float = 0.05
     insert_depth_tol: float = 0.05
     insert_fill_holes: bool = True
     insert_alpha: float = 0.5
@@ -271,6 +270,18 @@ def load_config(path: Optional[Union[str, Path]] = None, overrides: Optional[Map
     if overrides:
         cfg = config_from_dict(overrides, cfg)
     return cfg
+
+
+def to_yaml(cfg: Optional[SlamConfig] = None, header: str = "") -> str:
+    """``cfg`` (default: the defaults) as a YAML config, each key under its documentation."""
+    import yaml
+
+    cfg = cfg or SlamConfig()
+    lines = [f"# {h}" if h else "#" for h in header.splitlines()]
+    for f in dataclasses.fields(SlamConfig):
+        lines.append(f"# {DOCS[f.name]}")
+        lines.append(yaml.safe_dump({f.name: getattr(cfg, f.name)}, default_flow_style=False).strip())
+    return "\n".join(lines) + "\n"
 
 
 def describe() -> str:

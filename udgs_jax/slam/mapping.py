@@ -120,18 +120,8 @@ def _iterate(state, n_iters, cam, cfg, key, k_it, views, pose_mask, in_win, forc
         # zero it rather than let one NaN poison the map and every later pose
         finite = lambda t: jax.tree.map(lambda x: jnp.where(jnp.isfinite(x), x, 0.0), t)
         gg, kg = finite(gg), finite(kg)
-        gu, go_new = gopt.update(gg, go, gp)
-        m = m_act
-        if cfg.map_sparse_adam:
-            # Adam only for the Gaussians this iteration rendered: the others keep their
-            # parameters *and* moments, instead of drifting on stale momentum while unseen
-            m = m * jnp.any(seen, 0).astype(jnp.float32)
-            keep = m > 0
-            go = jax.tree.map(lambda a, b: jnp.where(keep.reshape((C,) + (1,) * (a.ndim - 1)), a, b)
-                              if getattr(a, "ndim", 0) >= 1 and a.shape[0] == C else a, go_new, go)
-        else:
-            go = go_new
-        gu = {k: u * (m if u.ndim == 1 else m[:, None]) for k, u in gu.items()}
+        gu, go = gopt.update(gg, go, gp)
+        gu = {k: u * (m_act if u.ndim == 1 else m_act[:, None]) for k, u in gu.items()}
         ku, ko = kopt.update(kg, ko, kp)
         ku = {"rho": ku["rho"] * m_pose, "theta": ku["theta"] * m_pose, "exposure": ku["exposure"] * m_exp}
         gp = optax.apply_updates(gp, gu)
