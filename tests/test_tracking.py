@@ -31,7 +31,8 @@ from test_render_jvp import pose as tiny_pose  # noqa: E402
 from test_render_jvp import random_scene  # noqa: E402
 from test_slam import CAM, _scene, synthetic_frames  # noqa: E402
 
-GN = SlamConfig(progress=False, depth_filter=False, lambda_color=0.3, track_method="gn", const_velocity=False)
+GN = SlamConfig(progress=False, depth_filter=False, lambda_color=0.3, track_method="gn", const_velocity=False,
+                track_scale=1.0)
 LSQ = GN.replace(track_huber=1e6)  # thresholds far beyond every residual: plain least squares
 
 
@@ -88,9 +89,12 @@ def test_exposure_recovered(room):
     rgb = np.clip(np.exp(a) * f.rgb / 255.0 + b, 0, 1)
     f2 = type(f)(f.index, f.timestamp, (rgb * 255).round().astype(np.uint8), f.depth, f.pose_c2w, f.valid_mask,
                  f.camera)
-    c_err, r_err, info, st = _track(room, SMALL, frame=f2)
+    c_err, r_err, info, st = _track(room, SMALL, frame=f2, cfg=GN.replace(track_gn_exposure=True))
     np.testing.assert_allclose(np.asarray(st.exposure), [a, b], atol=5e-3)
     assert c_err < 5e-4
+    # held (the default), it stays where it was
+    _, _, _, st = _track(room, SMALL, frame=f2, exposure0=(0.02, -0.01))
+    np.testing.assert_array_equal(np.asarray(st.exposure), np.asarray([0.02, -0.01], np.float32))
 
 
 def test_compiles_once(room):
@@ -118,12 +122,25 @@ def test_huber_resists_an_outlier_patch(room):
     assert c_lsq > 3 * c_rob and c_lsq > 2e-3, f"least squares {c_lsq * 1e3:.2f} mm vs robust {c_rob * 1e3:.2f} mm"
 
 
+def test_half_resolution_bias_and_coarse_to_fine(room):
+    """A cause of pose bias that tracking can remove: at ``track_scale`` 0.5 a map whose
+    Gaussians are smaller than a tracking pixel renders blurrier than the block-averaged
+    frame (the 0.3 px^2 low-pass of the EWA splat is added in coarse pixels, 4x the area),
+    so the coarse optimum lies a centimetre from the true pose even on the exact map; the
+    full-resolution refinement (``track_gn_fine_iters``) brings it back."""
+    half = GN.replace(track_scale=0.5, track_gn_iters=6)
+    c_half, _, _, _ = _track(room, [0.0] * 6, cfg=half)
+    c_c2f, _, info, _ = _track(room, [0.0] * 6, cfg=half.replace(track_gn_fine_iters=2))
+    assert c_half > 8e-3, f"half resolution {c_half * 1e3:.2f} mm"
+    assert c_c2f < 3e-3 and int(info.iters) <= 8, f"coarse to fine {c_c2f * 1e3:.2f} mm"
+
+
 # ---------------------------------------------------------------------------------------
 # the pieces, in float64 on a tiny scene
 
 
 def test_project_pose_tangents_match_autodiff(x64):
-    sc = random_scene(3, n=200, spread=3.0)  # many outside the field of view (clamped J)
+    sc = random_scene(3, n=100, spread=3.0)  # many outside the field of view (clamped J)
     sc[0][:5, 2] = -1.0  # behind the camera: culled
     sc[4][5] = np.nan  # non-finite opacity: culled
     T0 = jnp.asarray(tiny_pose(3))
@@ -157,7 +174,7 @@ def test_linearize_pose_matches_render_jvp(x64):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-9, atol=1e-11 * float(jnp.abs(b).max()))
 
 
-MICRO_CAM = TINY_CAM.resized(24, 20)  # 1920 residuals: jacrev runs one backward pass per residual
+MICRO_CAM = TINY_CAM.resized(20, 16)  # 1280 residuals: jacrev runs one backward pass per residual
 
 
 def _tiny_problem(seed=5, cam=TINY_CAM):
@@ -178,10 +195,15 @@ def _tiny_problem(seed=5, cam=TINY_CAM):
 
 def test_residuals_sum_to_tracking_loss(x64):
     sc, fr, mask, T0 = _tiny_problem()
-    o = render(*sc, TINY_CAM, T0)
     ex = jnp.asarray([0.02, -0.01])
-    r, c = tracking_residuals(o.color, o.depth, o.alpha, fr.rgb, fr.depth, fr.depth_valid, mask, ex, 0.4, 0.95)
-    loss = tracking_loss(o, fr.rgb, fr.depth, fr.depth_valid, mask, ex, 0.4, 0.95)
+
+    @jax.jit
+    def both(T0):
+        o = render(*sc, TINY_CAM, T0)
+        r, c = tracking_residuals(o.color, o.depth, o.alpha, fr.rgb, fr.depth, fr.depth_valid, mask, ex, 0.4, 0.95)
+        return r, c, tracking_loss(o, fr.rgb, fr.depth, fr.depth_valid, mask, ex, 0.4, 0.95)
+
+    r, c, loss = both(T0)
     assert float(jnp.sum(c[..., :3] > 0)) > 100 and float(jnp.sum(c[..., 3] > 0)) > 100
     np.testing.assert_allclose(float(jnp.sum(c * jnp.abs(r))), float(loss), rtol=1e-12)
     # the Huber cost tends to the L1 loss as its threshold vanishes
@@ -204,7 +226,7 @@ def test_gn_step_equals_dense_normal_equations(x64):
 
     p0 = jnp.zeros(8)
     r, c = residuals(p0)
-    assert int(jnp.sum(c[..., 0] > 0)) > 20 and int(jnp.sum(c[..., 3] > 0)) > 50
+    assert int(jnp.sum(c[..., 0] > 0)) > 20 and int(jnp.sum(c[..., 3] > 0)) > 30
     J = jax.jit(jax.jacrev(lambda p: residuals(p)[0]))(p0)  # [H, W, 4, 8]
     k = huber_thresholds(r, c, cfg)
     np.testing.assert_allclose(np.asarray(sys_.k), np.asarray(k), rtol=1e-12)

@@ -36,8 +36,10 @@ track_gn_iters: 8
 track_gn_eps: 0.0005
 # ... or when an accepted step lowers the robust cost by less than this fraction.
 track_gn_rtol: 0.001
-# With track_scale < 1, 'gn' then refines at full resolution with at most this many linearisations (coarse to fine; 0 = off).
+# With track_scale < 1, 'gn' then refines at full resolution with at most this many linearisations (coarse to fine; 0 = off; the first is at the coarse result, so 2 is the least that moves it).
 track_gn_fine_iters: 0
+# 'gn' estimates the affine exposure (a, b) with the pose (8x8 system), else keeps the previous frame's (6x6). Off as Adam's track_lr_exposure 0: solved per frame, it drifts with the map colours along their shared gauge (measured on fr1_xyz: (a, b) -> (-0.06, -0.06) in 30 frames, rendered PSNR -4 dB).
+track_gn_exposure: false
 # Initial Levenberg-Marquardt damping mu of (H + mu diag H) delta = -g (adapted per step).
 track_lm_damping: 0.001
 # 'gn' Huber threshold in robust standard deviations (1.4826 x median |r|, re-estimated at each linearisation, per colour / depth term; the first linearisations start at 4 and shrink to it): least squares inside, L1 (the tracking loss) beyond.

@@ -40,7 +40,10 @@ DOCS: dict[str, str] = {
     "track_gn_eps": "'gn' stops when the norm of the pose step [rho (m), theta (rad)] falls below this.",
     "track_gn_rtol": "... or when an accepted step lowers the robust cost by less than this fraction.",
     "track_gn_fine_iters": "With track_scale < 1, 'gn' then refines at full resolution with at most this many "
-    "linearisations (coarse to fine; 0 = off).",
+    "linearisations (coarse to fine; 0 = off; the first is at the coarse result, so 2 is the least that moves it).",
+    "track_gn_exposure": "'gn' estimates the affine exposure (a, b) with the pose (8x8 system), else keeps the previous "
+    "frame's (6x6). Off as Adam's track_lr_exposure 0: solved per frame, it drifts with the map colours along their "
+    "shared gauge (measured on fr1_xyz: (a, b) -> (-0.06, -0.06) in 30 frames, rendered PSNR -4 dB).",
     "track_lm_damping": "Initial Levenberg-Marquardt damping mu of (H + mu diag H) delta = -g (adapted per step).",
     "track_huber": "'gn' Huber threshold in robust standard deviations (1.4826 x median |r|, re-estimated at each "
     "linearisation, per colour / depth term; the first linearisations start at 4 and shrink to it): least squares "
@@ -137,6 +140,7 @@ class SlamConfig:
     track_gn_eps: float = 5e-4
     track_gn_rtol: float = 1e-3
     track_gn_fine_iters: int = 0
+    track_gn_exposure: bool = False
     track_lm_damping: float = 1e-3
     track_huber: float = 0.5
     track_scale: float = 0.5

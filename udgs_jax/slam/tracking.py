@@ -276,6 +276,14 @@ def gn_system(gs, cam: Camera, T: jnp.ndarray, exposure: jnp.ndarray, fr: FrameD
     return GNSystem(H, g, k, cost, cost_ref, jnp.sum(c * jnp.abs(r)))
 
 
+def fix_exposure(sys: GNSystem) -> GNSystem:
+    """The system with the exposure held: its rows and columns of ``H`` replaced by the
+    identity and its gradient zeroed, so that the 8x8 solve is the 6x6 pose solve and
+    returns a zero exposure step."""
+    H = sys.H.at[6:, :].set(0.0).at[:, 6:].set(0.0).at[6:, 6:].set(jnp.eye(2, dtype=sys.H.dtype))
+    return sys._replace(H=H, g=sys.g.at[6:].set(0.0))
+
+
 def lm_step(H: jnp.ndarray, g: jnp.ndarray, mu) -> jnp.ndarray:
     """Solve ``(H + mu D) delta = -g`` with Marquardt's scaling ``D = diag(H)`` (floored, so
     that an unobserved parameter, e.g. the exposure with no colour pixels, gets no step)."""
@@ -310,7 +318,8 @@ def track_gn(gs, cam: Camera, T0: jnp.ndarray, exposure0: jnp.ndarray, fr: Frame
     """
     dt = T0.dtype
     max_lin = cfg.track_gn_iters if max_lin is None else max_lin
-    sys0 = gn_system(gs, cam, T0, exposure0, fr, rgb_mask, cfg, huber_schedule(0, cfg))
+    hold = (lambda sys: sys) if cfg.track_gn_exposure else fix_exposure  # noqa: E731
+    sys0 = hold(gn_system(gs, cam, T0, exposure0, fr, rgb_mask, cfg, huber_schedule(0, cfg)))
 
     def cond(c):
         n_lin, done = c[0], c[-1]
@@ -324,7 +333,7 @@ def track_gn(gs, cam: Camera, T0: jnp.ndarray, exposure0: jnp.ndarray, fr: Frame
         # that projection inside the loop slowed each iteration by ~90 ms on the CPU (measured;
         # track_step orthonormalizes the result)
         T_new, ex_new = retract(t * delta[:6], T), ex + t * delta[6:]
-        new = gn_system(gs, cam, T_new, ex_new, fr, rgb_mask, cfg, huber_schedule(n_lin, cfg), k_ref=sys.k)
+        new = hold(gn_system(gs, cam, T_new, ex_new, fr, rgb_mask, cfg, huber_schedule(n_lin, cfg), k_ref=sys.k))
         slope, curv = t * (sys.g @ delta), t * t * (delta @ (sys.H @ delta))  # along t delta
         acc = jnp.isfinite(new.cost_ref) & (new.cost_ref < sys.cost)
         # the cost along t delta: parabola through (0, cost, slope) and (1, new.cost_ref)
