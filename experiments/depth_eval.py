@@ -6,7 +6,13 @@ Metrics are computed per frame over the pixels where both the prediction and the
 have depth (and the undistortion mask is valid), then averaged over frames:
 AbsRel, RMSE (m), delta < 1.25, median scale ratio sensor / prediction. After the filter:
 AbsRel over the retained pixels and the fraction of pixels retained. The filter sees only
-the prediction (as in SLAM), never the sensor depth.
+the prediction (as in SLAM), never the sensor depth. Splitting scale from shape error:
+``absrel_aligned`` / ``delta1_aligned`` are AbsRel / delta < 1.25 after multiplying each
+frame's prediction by its own median scale; ``scale_spread`` is the standard deviation over
+frames of log(per-frame median scale) (a per-sequence constant scale error gives 0).
+
+``--depth sim:...`` is the simulated prior (sensor depth degraded, udgs_jax/depth/simulate.py):
+its rows are marked "simulated", never a network's result.
 """
 from __future__ import annotations
 
@@ -36,13 +42,18 @@ def frame_metrics(pred: np.ndarray, gt: np.ndarray, mask: np.ndarray) -> dict:
     """AbsRel, RMSE, delta1, scale of ``pred`` vs ``gt`` (float [H, W]) over ``mask``."""
     p, g = pred[mask].astype(np.float64), gt[mask].astype(np.float64)
     if p.size == 0:
-        return {"absrel": np.nan, "rmse": np.nan, "delta1": np.nan, "scale": np.nan}
+        return {k: np.nan for k in ("absrel", "rmse", "delta1", "scale", "absrel_aligned", "delta1_aligned")}
     ratio = np.maximum(p / g, g / p)
+    scale = float(np.median(g / p))
+    pa = p * scale  # the frame's own median scale removed: what is left is shape error
+    ratio_a = np.maximum(pa / g, g / pa)
     return {
         "absrel": float(np.mean(np.abs(p - g) / g)),
         "rmse": float(np.sqrt(np.mean((p - g) ** 2))),
         "delta1": float(np.mean(ratio < 1.25)),
-        "scale": float(np.median(g / p)),
+        "scale": scale,
+        "absrel_aligned": float(np.mean(np.abs(pa - g) / g)),
+        "delta1_aligned": float(np.mean(ratio_a < 1.25)),
     }
 
 
@@ -78,6 +89,8 @@ def evaluate(seq, source, filters: dict[str, dict], progress: bool = False) -> d
     if not rows:
         raise RuntimeError(f"{seq.name}: no frame with both sensor and predicted depth")
     out = {k: float(np.nanmean([r[k] for r in rows])) for k in rows[0]}
+    # Spread of the per-frame scale within the sequence (0 for a constant scale error).
+    out["scale_spread"] = float(np.nanstd(np.log([r["scale"] for r in rows])))
     out["frames"] = len(rows)
     out["predict_s_per_frame"] = t_pred / len(rows)
     return out
@@ -87,7 +100,7 @@ def parse_args(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", default=None, help="folder holding TUM sequence folders (else $UDGS_DATA, data/, shared)")
     ap.add_argument("--seq", required=True, help="short name(s) or folder(s), comma separated; 'all' = every one found")
-    ap.add_argument("--depth", default="fastdepth", help="sensor | fastdepth | fastdepth-full | fastdepth-nyu | unidepth:PATH")
+    ap.add_argument("--depth", default="fastdepth", help="sensor | fastdepth | fastdepth-full | fastdepth-nyu | unidepth:PATH | sim:absrel=X,seed=N (simulated prior)")
     ap.add_argument("--stride", type=int, default=1)
     ap.add_argument("--max-frames", type=int, default=None)
     ap.add_argument("--scale", type=float, default=1.0, help="image scale (e.g. 0.5)")
@@ -143,14 +156,20 @@ def main(argv=None) -> int:
     results = {}
     for name in sequence_names(args.seq, args.data):
         seq = open_sequence(name, args.data, stride=args.stride, max_frames=args.max_frames, scale=args.scale)
-        src = make_depth_source(args.depth, threads=args.threads, cache_dir=cache, sequence_key=seq.name)
+        try:
+            src = make_depth_source(args.depth, threads=args.threads, cache_dir=cache, sequence_key=seq.name)
+        except ValueError as e:  # a bad --depth text (unknown source, sim: key or value)
+            print(f"error: --depth {args.depth}: {e}", file=sys.stderr)
+            return 2
         res = evaluate(seq, src, filters, progress=sys.stderr.isatty())
         res["source"] = src.name
+        res["simulated"] = bool(getattr(src, "simulated", False))
         results[seq.name] = res
         print(
             f"{seq.name:48s} {src.name:18s} frames {res['frames']:4d}  absrel {res['absrel']:.3f}  "
             f"rmse {res['rmse']:.3f}  delta1 {res['delta1']:.3f}  scale {res['scale']:.3f}  "
-            f"absrel_filtered {res['absrel_filtered']:.3f}  retained {res['retained']:.3f}"
+            f"absrel_filtered {res['absrel_filtered']:.3f}  retained {res['retained']:.3f}  "
+            f"absrel_aligned {res['absrel_aligned']:.3f}  scale_spread {res['scale_spread']:.3f}"
         )
     meta = {
         "command": "python -m experiments.depth_eval " + " ".join(argv if argv is not None else sys.argv[1:]),
@@ -171,14 +190,21 @@ def markdown_table(results: dict, meta: dict) -> str:
     lines = [
         f"Command: `{meta['command']}`  ",
         f"Machine: {meta['machine']}; IQR filter {meta['filter']}",
+    ]
+    if any(r.get("simulated") for r in results.values()):
+        lines.append("")
+        lines.append("**Simulated prior (sensor depth degraded), not a network's result.**")
+    lines += [
         "",
-        "| sequence | source | frames | AbsRel | RMSE (m) | delta<1.25 | scale (sensor/pred) | AbsRel filtered | retained |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| sequence | source | frames | AbsRel | RMSE (m) | delta<1.25 | scale (sensor/pred) | scale spread | "
+        "AbsRel aligned | AbsRel filtered | retained |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for name, r in results.items():
         lines.append(
             f"| {name} | {r['source']} | {r['frames']} | {r['absrel']:.3f} | {r['rmse']:.3f} | {r['delta1']:.3f} | "
-            f"{r['scale']:.3f} | {r['absrel_filtered']:.3f} | {r['retained']:.3f} |"
+            f"{r['scale']:.3f} | {r['scale_spread']:.3f} | {r['absrel_aligned']:.3f} | {r['absrel_filtered']:.3f} | "
+            f"{r['retained']:.3f} |"
         )
     return "\n".join(lines) + "\n"
 

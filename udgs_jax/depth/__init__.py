@@ -1,4 +1,4 @@
-"""Depth sources (sensor, FastDepth, UniDepth through ONNX) and the IQR outlier filter."""
+"""Depth sources (sensor, FastDepth, UniDepth through ONNX, a simulated prior) and the IQR outlier filter."""
 from udgs_jax.depth.iqr import iqr_filter
 from udgs_jax.depth.networks import (
     CachedDepth,
@@ -14,5 +14,6 @@ from udgs_jax.depth.networks import (
     onnx_session,
     unidepth_rays,
 )
+from udgs_jax.depth.simulate import SimParams, SimulatedDepth, parse_sim_spec, simulate_depth
 
 __all__ = [name for name in dir() if not name.startswith("_")]

@@ -6,7 +6,7 @@ sensor depth needs the frame, not just its RGB). Networks run through onnxruntim
 host; sessions are created once per model file and thread count.
 
 Sources by name (``make_depth_source``): ``sensor``, ``fastdepth[:PATH]``,
-``unidepth:PATH``.
+``unidepth:PATH``, ``sim:KEY=VALUE,...`` (the simulated prior, ``udgs_jax.depth.simulate``).
 """
 from __future__ import annotations
 
@@ -411,7 +411,7 @@ class CachedDepth(DepthSource):
         return pred
 
 
-SOURCE_NAMES = "sensor, fastdepth, fastdepth:PATH, fastdepth-full, unidepth:PATH"
+SOURCE_NAMES = "sensor, fastdepth, fastdepth:PATH, fastdepth-full, unidepth:PATH, sim:absrel=X,seed=N"
 
 
 def make_depth_source(
@@ -425,13 +425,20 @@ def make_depth_source(
     """A depth source from its config / CLI name.
 
     ``sensor``; ``fastdepth`` (shared model, default framing), ``fastdepth-full`` /
-    ``fastdepth-nyu`` (framing), ``fastdepth:PATH``; ``unidepth:PATH``. With ``cache_dir``
-    and ``sequence_key`` a network source is wrapped in ``CachedDepth``.
+    ``fastdepth-nyu`` (framing), ``fastdepth:PATH``; ``unidepth:PATH``;
+    ``sim:absrel=0.08,seed=0`` (simulated prior, sensor depth degraded; see
+    ``udgs_jax.depth.simulate``). With ``cache_dir`` and ``sequence_key`` a network source
+    is wrapped in ``CachedDepth``.
     """
     kind, _, arg = name.partition(":")
     kind = kind.strip().lower()
     if kind == "sensor":
         return SensorDepth()
+    if kind == "sim":
+        from udgs_jax.depth.simulate import SimulatedDepth  # imports this module
+
+        # Never cached: deterministic and a few milliseconds per frame, like reading it.
+        return SimulatedDepth(arg)
     if kind.startswith("fastdepth"):
         framing = fastdepth_framing or DEFAULT_FASTDEPTH_FRAMING
         if kind in ("fastdepth-full", "fastdepth-nyu"):
