@@ -73,8 +73,8 @@ def params_spec(p: SimParams) -> SimSpec:
     return SimSpec(overrides=tuple((f.name, getattr(p, f.name)) for f in dataclasses.fields(p)))
 
 
-#: Three seeds of each scale sign (scale_sign: seeds 0, 3, 5 give -1; 1, 2, 4 give +1).
-FIT_SEEDS = {+1: (1, 2, 4), -1: (0, 3, 5)}
+#: Five seeds of each scale sign (scale_sign: seeds 0, 3, 5, 8, 10 give -1; 1, 2, 4, 6, 7 give +1).
+FIT_SEEDS = {+1: (1, 2, 4, 6, 7), -1: (0, 3, 5, 8, 10)}
 
 
 def fit(seqs, levels=FIT_LEVELS) -> dict[int, list[tuple[float, float]]]:
@@ -178,32 +178,41 @@ HEADER = [
 ]
 
 
-def table(seqs, seeds=(0, 1, 2)) -> str:
+def table(seqs, detail_seeds=(0, 1), seeds=(0, 1, 2, 3, 4, 5)) -> str:
+    """Per-sequence rows (IQR filter included) for ``detail_seeds`` (0: scale sign -1, 1:
+    +1), and the mean / range over sequences x ``seeds``."""
     filters = {"": DEFAULT_FILTER}
-    lines = ["### Simulated prior: asked AbsRel -> measured (seed 0, per sequence)", "", *HEADER]
+    lines = [
+        f"### Simulated prior: asked AbsRel -> measured, per sequence (seeds {', '.join(map(str, detail_seeds))}: "
+        f"scale sign {', '.join(f'{scale_sign(s):+.0f}' for s in detail_seeds)})",
+        "",
+        *HEADER,
+    ]
     summary = []
     for a in TABLE_ABSREL:
         per_seed = []
         for seed in seeds:
             spec = SimSpec(absrel=a, overrides=(("seed", seed),))
-            res = measure(seqs, spec, filters if seed == seeds[0] else None)
-            if seed == seeds[0]:
+            res = measure(seqs, spec, filters if seed in detail_seeds else None)
+            if seed in detail_seeds:
                 for n, r in res.items():
-                    lines.append(_row(n.replace("rgbd_dataset_", ""), f"absrel={a:g}", r))
+                    lines.append(_row(n.replace("rgbd_dataset_", ""), f"absrel={a:g},seed={seed}", r))
             per_seed.append(res)
         ab = np.array([[r["absrel"] for r in res.values()] for res in per_seed])      # [seeds, seqs]
         d1 = np.array([[r["delta1"] for r in res.values()] for res in per_seed])
-        summary.append((a, ab.mean(), ab.min(), ab.max(), d1.mean()))
+        sp = np.array([[r["scale_spread"] for r in res.values()] for res in per_seed])
+        summary.append((a, ab.mean(), ab.min(), ab.max(), d1.mean(), sp.mean()))
         print(f"absrel={a}: measured mean {ab.mean():.4f} range [{ab.min():.4f}, {ab.max():.4f}]", flush=True)
     lines += [
         "",
-        f"### Simulated prior: asked AbsRel -> measured, mean over the 4 sequences and seeds {', '.join(map(str, seeds))}",
+        f"### Simulated prior: asked AbsRel -> measured, over the 4 sequences x seeds {', '.join(map(str, seeds))}",
         "",
-        "| asked AbsRel | measured AbsRel (mean) | min over sequences x seeds | max | measured / asked | delta<1.25 (mean) |",
-        "|---|---|---|---|---|---|",
+        "| asked AbsRel | measured AbsRel (mean) | min over sequences x seeds | max | mean / asked | delta<1.25 (mean) | "
+        "scale spread (mean) |",
+        "|---|---|---|---|---|---|---|",
     ]
-    for a, m, lo, hi, d1 in summary:
-        lines.append(f"| {a:g} | {m:.3f} | {lo:.3f} | {hi:.3f} | {m / a:.2f} | {d1:.3f} |")
+    for a, m, lo, hi, d1, sp in summary:
+        lines.append(f"| {a:g} | {m:.3f} | {lo:.3f} | {hi:.3f} | {m / a:.2f} | {d1:.3f} | {sp:.3f} |")
     return "\n".join(lines) + "\n"
 
 

@@ -164,7 +164,7 @@ def level_params(level: float, seed: int = 0) -> SimParams:
     return SimParams(
         seed=seed,
         scale=min(0.5 * L, 0.9),
-        scale_drift=0.1 * L,
+        scale_drift=0.05 * L,
         scale_jitter=0.2 * L,
         warp=0.5 * L,
         warp_order=3,
@@ -177,16 +177,16 @@ def level_params(level: float, seed: int = 0) -> SimParams:
 
 #: Per sign of the per-sequence scale error (``scale_sign(seed)``): (level, AbsRel measured
 #: by experiments.depth_eval, mean over fr1_xyz, fr1_desk, fr3_office, fr3_teddy at 320x240
-#: and three seeds of that sign), from ``experiments/calibrate_depth_sim.py fit``; see
+#: and five seeds of that sign), from ``experiments/calibrate_depth_sim.py fit``; see
 #: experiments/results/depth_prior_sim.md. Two tables because the error is not symmetric
 #: in the sign: ``E|(1 + a) e^x - 1| > E|(1 - a) e^x - 1|`` once the log-normal parts are
 #: there, so one table would leave seeds of one sign above the asked AbsRel and the others
 #: below.
 ABSREL_CALIBRATION: dict[int, tuple[tuple[float, float], ...]] = {
-    +1: ((0, 0.0000), (0.02, 0.0128), (0.04, 0.0257), (0.07, 0.0457), (0.1, 0.0658), (0.14, 0.0926), (0.2, 0.1333),
-         (0.28, 0.1891), (0.4, 0.2754), (0.55, 0.3921), (0.75, 0.5650), (1, 0.8178), (1.2, 1.0536), (1.4, 1.3299)),
-    -1: ((0, 0.0000), (0.02, 0.0127), (0.04, 0.0253), (0.07, 0.0443), (0.1, 0.0627), (0.14, 0.0863), (0.2, 0.1201),
-         (0.28, 0.1631), (0.4, 0.2234), (0.55, 0.2939), (0.75, 0.3817), (1, 0.4859), (1.2, 0.5660), (1.4, 0.6473)),
+    +1: ((0, 0.0000), (0.02, 0.0127), (0.04, 0.0255), (0.07, 0.0454), (0.1, 0.0654), (0.14, 0.0920), (0.2, 0.1325),
+         (0.28, 0.1878), (0.4, 0.2741), (0.55, 0.3903), (0.75, 0.5633), (1, 0.8170), (1.2, 1.0537), (1.4, 1.3318)),
+    -1: ((0, 0.0000), (0.02, 0.0127), (0.04, 0.0252), (0.07, 0.0441), (0.1, 0.0625), (0.14, 0.0859), (0.2, 0.1196),
+         (0.28, 0.1623), (0.4, 0.2221), (0.55, 0.2919), (0.75, 0.3792), (1, 0.4825), (1.2, 0.5629), (1.4, 0.6455)),
 }
 
 
