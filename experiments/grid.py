@@ -29,8 +29,8 @@ Grid file (YAML)::
       - sequences: [fr1_xyz, fr3_teddy]
         depths: [sensor, fastdepth]
         configs:
-          - {name: fast, file: experiments/configs/fast.yaml}
-          - {name: fast-nofilter, file: experiments/configs/fast.yaml, args: [--no-filter],
+          - {name: default, file: experiments/configs/default.yaml}
+          - {name: default-nofilter, file: experiments/configs/default.yaml, args: [--no-filter],
              set: {iqr_k: 1.5}, resources: {cpus: 2}}
         seeds: [0, 1]                       # optional
 """

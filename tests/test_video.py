@@ -23,7 +23,7 @@ from udgs_jax.data.video import (
 )
 from udgs_jax.geometry import Camera
 
-FAST = Path(__file__).resolve().parents[1] / "experiments" / "configs" / "fast.yaml"
+DEFAULT = Path(__file__).resolve().parents[1] / "experiments" / "configs" / "default.yaml"
 N_VIDEO = 20
 
 
@@ -268,7 +268,7 @@ def test_video_cli_end_to_end(clip, tmp_path, monkeypatch, shared_dir):
     tum_ts = seq.timestamps[:n]
     depth_of = {i: clip["frames"][i].depth for i in range(n)}
     rc = main([str(d / "clip.avi"), "--calib", str(d / "calib.yaml"), "--out", str(tmp_path), "--max-frames", str(n),
-               "--resize", "160x120", "--no-progress", "--config", str(FAST),
+               "--resize", "160x120", "--no-progress", "--config", str(DEFAULT),
                "--set", "track_iters=20", "init_iters=30", "map_iters_kf=5", "final_refine_iters=0",
                "insert_cell_max=2", "insert_cell_min=1", "capacity=8192"],
               depth_fn=lambda fr: depth_of[fr.index])

@@ -13,7 +13,7 @@ from rerun.chunk import RrdReader  # noqa: E402
 from udgs_jax.data.trajectory import read_tum_trajectory  # noqa: E402
 from udgs_jax.data.tum import DataError, open_sequence  # noqa: E402
 
-FAST = Path(__file__).resolve().parents[1] / "experiments" / "configs" / "fast.yaml"
+DEFAULT = Path(__file__).resolve().parents[1] / "experiments" / "configs" / "default.yaml"
 N = 4
 
 
@@ -40,7 +40,7 @@ def test_rerun_save_round_trip(shared_dir, tmp_path, monkeypatch):
     monkeypatch.setenv("UDGS_LPIPS_DOWNLOAD", "0")
     rrd = tmp_path / "run.rrd"
     rc = main(["--seq", "fr1_xyz", "--data", str(shared_dir / "data" / "tum"), "--max-frames", str(N), "--scale", "0.25",
-               "--out", str(tmp_path), "--no-progress", "--config", str(FAST),
+               "--out", str(tmp_path), "--no-progress", "--config", str(DEFAULT),
                "--set", "track_iters=10", "init_iters=10", "map_iters_kf=3", "final_refine_iters=0", "capacity=8192",
                "--rerun-save", str(rrd), "--rerun-map-every", "2"])
     assert rc == 0 and rrd.is_file()

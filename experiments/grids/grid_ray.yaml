@@ -12,4 +12,4 @@ grid:
   sequences: [fr1_xyz, fr3_teddy]
   depths: [sensor]
   configs:
-    - {name: fast, file: experiments/configs/fast.yaml}
+    - {name: default, file: experiments/configs/default.yaml}

@@ -7,7 +7,8 @@
 #   python -m experiments.slam_grid                                         # the same (thin wrapper)
 #
 # The table goes to experiments/out/grid/slam_grid.md (+ .json); the committed
-# experiments/results/slam_grid.md adds the analysis by hand.
+# experiments/results/slam_grid.md adds the analysis by hand (its runs used fast.yaml, whose
+# settings became the default configuration at c9a5b4c; fast.yaml was then removed).
 title: SLAM results grid
 out_root: experiments/out/grid
 results: experiments/out/grid/slam_grid.md
@@ -22,18 +23,18 @@ grid:
   - sequences: [fr1_xyz, fr3_teddy]
     depths: [sensor, fastdepth]
     configs:
-      - {name: "320", file: experiments/configs/fast.yaml}
-      - {name: 320-nofilter, file: experiments/configs/fast.yaml, args: [--no-filter]}
+      - {name: "320", file: experiments/configs/default.yaml}
+      - {name: 320-nofilter, file: experiments/configs/default.yaml, args: [--no-filter]}
   - sequences: [fr1_xyz, fr3_teddy]
     depths: [fastdepth]
     configs:
-      - {name: 320-align, file: experiments/configs/fast.yaml, set: {align_depth: scale}}
+      - {name: 320-align, file: experiments/configs/default.yaml, set: {align_depth: scale}}
   - sequences: [fr1_xyz, fr3_teddy]
     depths: [sensor]
     configs:
-      - {name: "640", file: experiments/configs/fast.yaml, args: [--scale, "1.0"]}
+      - {name: "640", file: experiments/configs/default.yaml, args: [--scale, "1.0"]}
   # Rendering quality for a longer closing refinement (PSNR vs FPS trade-off).
   - sequences: [fr3_teddy]
     depths: [sensor]
     configs:
-      - {name: 320-refine2000, file: experiments/configs/fast.yaml, set: {final_refine_iters: 2000}}
+      - {name: 320-refine2000, file: experiments/configs/default.yaml, set: {final_refine_iters: 2000}}
