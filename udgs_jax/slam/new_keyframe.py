@@ -1,0 +1,145 @@
+"""What a new keyframe does to the session (host-side map edits around the jitted steps).
+
+In order, each in one function: the keyframe goes into its buffer slot (the buffer
+doubles when full), densification where mapping's view-space gradients say the map is
+under-reconstructed, seeding where the map does not explain the frame (the map doubles
+when full, nothing is dropped), pruning, and the local window update. Each edit that
+rewrites Gaussian slots resets their optimiser moments; a capacity change grows the
+optimiser state with it (one re-jit).
+"""
+from __future__ import annotations
+
+import logging
+from typing import Optional
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from udgs_jax import gaussians as G
+from udgs_jax.densify import densify
+from udgs_jax.geometry import Camera
+from udgs_jax.seeding import seed_gaussians
+from udgs_jax.slam import keyframes as KF
+from udgs_jax.slam.config import SlamConfig
+from udgs_jax.slam.host import HostState
+from udgs_jax.slam.state import (
+    FrameData, SlamState, empty_keyframes, gauss_optimizer, grow_opt_state, kf_optimizer, kf_params,
+)
+
+log = logging.getLogger(__name__)
+
+
+def add_keyframe(state: SlamState, host: HostState, fd: FrameData, depth: jnp.ndarray, frame_idx: int,
+                 T_cw: np.ndarray, visible: Optional[np.ndarray], need: Optional[np.ndarray], cam: Camera,
+                 cfg: SlamConfig) -> tuple[SlamState, HostState, dict]:
+    """Frame ``frame_idx`` (tracked at ``T_cw``, float64 [4, 4]) becomes the next keyframe.
+
+    depth: float32 [H, W] the depth tracking used; visible: bool [C] Gaussians seen at
+    ``T_cw`` (None for the first frame); need: bool [H, W] where to seed (None: everywhere).
+    Returns the new state and host and ``{"new", "densified", "pruned"}`` counts.
+    """
+    slot = host.n_keyframes
+    state, grown_kf = store_keyframe(state, slot, fd, depth, T_cw, frame_idx, cam, cfg)
+    old_cap = state.gmap.capacity
+    n_dens = n_pruned = 0
+    grown = 0
+    if cfg.densify_grad > 0 and slot > 0:
+        state, n_dens, g1 = densify_at_keyframe(state, T_cw, frame_idx, slot, cam, cfg)
+        grown += g1
+    state, slots, g2 = seed(state, fd, depth, need, T_cw, frame_idx, slot, cam, cfg)
+    grown += g2
+    depth_np, dvalid = np.asarray(depth), np.asarray(fd.depth_valid)
+    med = float(np.median(depth_np[dvalid])) if dvalid.any() else 1.0
+    if slot > 0:  # after the insertion: the new Gaussians are young and safe
+        state, n_pruned = prune(state, frame_idx, med, cfg)
+    if state.gmap.capacity != old_cap:
+        log.info("Gaussian capacity %d -> %d at frame %d (re-jit once)", old_cap, state.gmap.capacity, frame_idx)
+
+    vis = np.flatnonzero(np.asarray(visible)[:old_cap]) if visible is not None else np.zeros(0, np.int64)
+    host = host.replace(
+        kf_frames=host.kf_frames + (int(frame_idx),),
+        kf_visible=host.kf_visible + (np.union1d(vis, slots).astype(np.int64),),
+        kf_centre=host.kf_centre + (-np.asarray(T_cw)[:3, :3].T @ np.asarray(T_cw)[:3, 3],),
+        kf_median_depth=host.kf_median_depth + (med,),
+        last_kf_frame=int(frame_idx),
+        n_grow=host.n_grow + grown_kf + grown,
+        densified=host.densified + n_dens,
+    )
+    state, host = update_window(state, host, slot, cfg)
+    return state, host, {"new": int(len(slots)), "densified": int(n_dens), "pruned": int(n_pruned)}
+
+
+def store_keyframe(state: SlamState, slot: int, fd: FrameData, depth: jnp.ndarray, T_cw: np.ndarray, frame_idx: int,
+                   cam: Camera, cfg: SlamConfig) -> tuple[SlamState, int]:
+    """Write the keyframe into buffer ``slot`` (doubling the buffer when full); returns
+    ``(state, 1 if the buffer grew else 0)``."""
+    kfs = state.kfs
+    grown = 0
+    if slot >= kfs.capacity:
+        old = kfs.capacity
+        kfs = jax.tree.map(lambda a, b: jnp.concatenate([a, b], 0), kfs, empty_keyframes(old, cam))
+        state = state.replace(kfs=kfs, kf_opt=grow_opt_state(kf_optimizer(cfg), state.kf_opt, kf_params(kfs)))
+        log.info("keyframe buffer full: capacity %d -> %d", old, kfs.capacity)
+        grown = 1
+    kfs = kfs.replace(
+        poses=kfs.poses.at[slot].set(jnp.asarray(T_cw, jnp.float32)),
+        rgb=kfs.rgb.at[slot].set(jnp.round(fd.rgb * 255.0).astype(jnp.uint8)),
+        depth=kfs.depth.at[slot].set(depth),
+        depth_valid=kfs.depth_valid.at[slot].set(fd.depth_valid),
+        rgb_valid=kfs.rgb_valid.at[slot].set(fd.rgb_valid),
+        exposure=kfs.exposure.at[slot].set(state.exposure),
+        used=kfs.used.at[slot].set(True),
+        frame_index=kfs.frame_index.at[slot].set(frame_idx),
+    )
+    return state.replace(kfs=kfs, latest_kf=jnp.asarray(slot, jnp.int32)), grown
+
+
+def _edited(state: SlamState, gmap: G.GaussianMap, slots: np.ndarray, grown: bool, cfg: SlamConfig) -> SlamState:
+    """``state`` with an edited map: the optimiser state follows a capacity change and
+    forgets the moments of the rewritten ``slots``."""
+    gopt = state.gauss_opt
+    if grown:
+        gopt = grow_opt_state(gauss_optimizer(cfg), gopt, gmap.params())
+    return state.replace(gmap=gmap, gauss_opt=G.reset_rows(gopt, gmap.capacity, slots))
+
+
+def densify_at_keyframe(state: SlamState, T_cw: np.ndarray, frame_idx: int, slot: int, cam: Camera,
+                        cfg: SlamConfig) -> tuple[SlamState, int, int]:
+    """3DGS clone/split on the gradient statistics accumulated since the previous keyframe
+    (seeded by ``(seed, frame)``: deterministic and the same after a resume)."""
+    gmap, dinfo, grown = densify(
+        state.gmap, cam, T_cw, np.random.default_rng((cfg.seed, frame_idx)), grad_thresh=cfg.densify_grad,
+        split_px=cfg.densify_split_px, max_new=cfg.densify_max_new, kf_id=slot, frame=frame_idx,
+    )
+    return _edited(state, gmap, dinfo.slots, grown, cfg), dinfo.cloned + dinfo.split, int(grown)
+
+
+def seed(state: SlamState, fd: FrameData, depth: jnp.ndarray, need: Optional[np.ndarray], T_cw: np.ndarray,
+         frame_idx: int, slot: int, cam: Camera, cfg: SlamConfig) -> tuple[SlamState, np.ndarray, int]:
+    """New Gaussians from the keyframe where ``need`` says the map does not explain it;
+    returns ``(state, their slots, 1 if the map grew else 0)``."""
+    new = seed_gaussians(
+        np.asarray(fd.rgb), np.asarray(depth), np.asarray(fd.depth_valid), cam, T_cw, need=need,
+        rgb_valid=np.asarray(fd.rgb_valid), cell_max=cfg.insert_cell_max, cell_min=cfg.insert_cell_min,
+        color_tol=cfg.insert_color_tol, depth_tol=cfg.insert_depth_tol, scale_mult=cfg.init_scale_mult,
+        opacity=cfg.init_opacity, fill_holes=cfg.insert_fill_holes,
+    )
+    gmap, slots, grown = G.insert(state.gmap, new, slot, frame_idx)
+    return _edited(state, gmap, slots, grown, cfg), slots, int(grown)
+
+
+def prune(state: SlamState, frame_idx: int, median_depth: float, cfg: SlamConfig) -> tuple[SlamState, int]:
+    """Remove unstable, transparent and huge Gaussians (:func:`udgs_jax.gaussians.prune_mask`)."""
+    pm = G.prune_mask(state.gmap, frame_idx, min_obs=cfg.prune_min_obs, age=cfg.prune_age,
+                      min_opacity=cfg.prune_opacity, max_scale=cfg.prune_max_scale * median_depth)
+    return state.replace(gmap=G.remove(state.gmap, pm)), int(pm.sum())
+
+
+def update_window(state: SlamState, host: HostState, slot: int, cfg: SlamConfig) -> tuple[SlamState, HostState]:
+    """The new keyframe enters the local window (MonoGS's rule, :func:`keyframes.update_window`)."""
+    window, _ = KF.update_window(list(host.window), slot, dict(enumerate(host.kf_visible)),
+                                 dict(enumerate(host.kf_centre)), cfg.window_size, cfg.window_overlap_drop)
+    win = np.full((cfg.window_size,), -1, np.int32)
+    win[: len(window)] = window
+    return state.replace(window=jnp.asarray(win)), host.replace(window=tuple(int(k) for k in window))

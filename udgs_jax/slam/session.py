@@ -1,0 +1,311 @@
+"""The SLAM run a frame at a time: ``start`` / ``step`` / ``finish`` over one :class:`Session`.
+
+    ss = start(camera, config)
+    for frame in frames:                 # a TumSequence, a camera loop, another program
+        ss, info = step(ss, frame, depth)    # depth None: frame.depth
+    result = finish(ss)
+
+A session is the device state (:class:`SlamState`, one pytree: the map, the keyframe
+buffer, both optimisers' states, pose, velocity, exposure and the PRNG key) plus
+:class:`HostState`, the host's bookkeeping as plain data, and the (static) camera and
+config. Nothing else carries from one frame to the next: a session saved after any
+frame and loaded in a fresh process (:mod:`udgs_jax.slam.checkpoint`) continues exactly
+as the uninterrupted run would, and ``step`` never changes the session it is given.
+
+Per frame: one ``track_step`` call (the whole pose optimisation), the tracking check,
+the keyframe rule on the Gaussians the frame saw, and at a keyframe the host-side map
+edits (:func:`udgs_jax.slam.new_keyframe.add_keyframe`) followed by one ``map_step``
+call. The host waits on the device once after tracking (the keyframe rule needs the pose
+and visibility) and once at the end of the frame; never inside the optimisation loops.
+"""
+from __future__ import annotations
+
+import dataclasses
+import logging
+import time
+from typing import Optional
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from udgs_jax import gaussians as G
+from udgs_jax.data.tum import Frame
+from udgs_jax.geometry import Camera
+from udgs_jax.seeding import insertion_mask
+from udgs_jax.slam import keyframes as KF
+from udgs_jax.slam.config import SlamConfig
+from udgs_jax.slam.host import LOST, OK, HostState
+from udgs_jax.slam.inputs import SlamError, check_frame, frame_name, prepare_frame
+from udgs_jax.slam.mapping import map_step, refine_step
+from udgs_jax.slam.new_keyframe import add_keyframe
+from udgs_jax.slam.state import FrameData, SlamState, init_state
+from udgs_jax.slam.tracking import TrackInfo, render_view, track_step
+
+log = logging.getLogger("udgs_jax.slam.driver")
+
+
+def inv_pose(T: np.ndarray) -> np.ndarray:
+    """Closed-form rigid inverse (never raises; NaN in -> NaN out)."""
+    T = np.asarray(T, np.float64)
+    out = np.eye(4)
+    out[:3, :3] = T[:3, :3].T
+    out[:3, 3] = -T[:3, :3].T @ T[:3, 3]
+    return out
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Session:
+    """A SLAM run between frames: ``state`` (device pytree), ``host`` (plain data), and the
+    static ``camera`` and ``config`` the jitted steps are compiled for."""
+
+    state: SlamState
+    host: HostState
+    camera: Camera
+    config: SlamConfig
+
+    @property
+    def n_frames(self) -> int:
+        return self.host.n_frames
+
+    def replace(self, **kw) -> "Session":
+        return dataclasses.replace(self, **kw)
+
+
+@dataclasses.dataclass
+class SlamResult:
+    """Outputs of :func:`finish` (and :func:`~udgs_jax.slam.run`).
+
+    timestamps: [N]; poses_c2w: [N, 4, 4] camera-to-world of every frame (keyframes carry
+    their final, mapping-refined pose; NaN where tracking was lost); tracked_c2w: [N, 4, 4]
+    the poses as tracked; tracking: [N] 'ok' / 'lost' / 'relocalised'; kf_frames: frame
+    indices of the keyframes; gmap: the final Gaussian map; camera; state: the final
+    :class:`SlamState`; diverged: frames whose tracking failed its check; stats: timings
+    (s), counts, fps; frame_info: the per-frame dicts.
+    """
+
+    timestamps: np.ndarray
+    poses_c2w: np.ndarray
+    tracked_c2w: np.ndarray
+    kf_frames: list
+    gmap: G.GaussianMap
+    camera: Camera
+    state: SlamState
+    diverged: list
+    stats: dict
+    frame_info: list
+    tracking: list = dataclasses.field(default_factory=list)
+
+    @property
+    def kf_poses_c2w(self) -> np.ndarray:
+        return self.poses_c2w[self.kf_frames]
+
+    @property
+    def posed(self) -> np.ndarray:
+        """bool [N]: frames that have a pose (tracking not lost)."""
+        return np.all(np.isfinite(self.poses_c2w.reshape(len(self.poses_c2w), -1)), axis=1)
+
+    def render(self, pose_c2w: np.ndarray):
+        """Render the final map at a camera-to-world pose (returns a RenderOutput)."""
+        return render_view(self.gmap, jnp.asarray(np.linalg.inv(pose_c2w), jnp.float32), self.camera)
+
+
+def start(camera: Camera, config: Optional[SlamConfig] = None) -> Session:
+    """A new session for images of ``camera`` (the first frame's pose is set by ``step``)."""
+    cfg = config or SlamConfig()
+    f = round(1 / cfg.track_scale)
+    if cfg.track_scale < 1 and (camera.width % f or camera.height % f):
+        raise SlamError(f"image size {camera.width}x{camera.height} not divisible by 1/track_scale = {f}")
+    return Session(init_state(camera, cfg), HostState(), camera, cfg)
+
+
+def step(ss: Session, frame: Frame, depth: Optional[np.ndarray] = None) -> tuple[Session, dict]:
+    """Process one frame; returns the new session and the frame's info dict.
+
+    Args:
+        frame: the :class:`~udgs_jax.data.tum.Frame` (its camera must be the session's).
+        depth: float32 [H, W] metres for this frame (e.g. a network's); ``frame.depth`` if
+            None (which may itself be None: a frame without depth is tracked on colour).
+    Info: ``frame``, ``has_depth``, ``tracking`` ('ok' | 'lost' | 'relocalised'),
+    ``keyframe``, the keyframe rule's numbers, losses, and the frame's per-phase times
+    ``time_track_s`` (input preparation and tracking), ``time_map_s``, ``time_host_s``.
+    Raises:
+        SlamError: the frame does not fit the camera, or bad depth (naming the frame).
+    """
+    ss, info, _ = step_frame(ss, frame, depth)
+    return ss, info
+
+
+def step_frame(ss: Session, frame: Frame, depth: Optional[np.ndarray] = None) -> tuple[Session, dict, FrameData]:
+    """:func:`step`, also returning the :class:`FrameData` the frame was processed with."""
+    cfg, cam = ss.config, ss.camera
+    t_begin = t0 = time.perf_counter()
+    check_frame(frame, cam)
+    i = ss.n_frames
+    if depth is None:
+        depth = frame.depth
+    fd = prepare_frame(frame, depth, cfg, allow_missing=i > 0)
+    times = {"track": 0.0, "map": 0.0, "host": 0.0}
+    if i == 0:
+        times["host"] = time.perf_counter() - t0
+        state, host, info_d, pose_cw = _first_frame(ss, frame, fd, times)
+    else:
+        state, host, info_d, pose_cw = _next_frame(ss, frame, fd, times, t0)
+    info_d.update({f"time_{k}_s": v for k, v in times.items()})
+    host = host.replace(
+        timestamps=host.timestamps + (float(frame.timestamp),),
+        tracked_c2w=host.tracked_c2w + (inv_pose(pose_cw),),
+        tracking=host.tracking + (info_d["tracking"],),
+        frame_info=host.frame_info + (info_d,),
+    ).add_times(**times, wall=time.perf_counter() - t_begin)
+    return Session(state, host, cam, cfg), info_d, fd
+
+
+def _first_frame(ss: Session, frame: Frame, fd: FrameData, times: dict):
+    """The first frame: its pose (identity or ground truth), seeding, ``init_iters`` mapping."""
+    cfg, cam = ss.config, ss.camera
+    t0 = time.perf_counter()
+    T0 = np.eye(4)
+    if cfg.init_pose == "gt":
+        if frame.pose_c2w is None:
+            log.warning("%s: init_pose 'gt' but the first frame has no ground truth; using identity", frame_name(frame))
+        else:
+            T0 = np.linalg.inv(frame.pose_c2w)
+    state = ss.state.replace(pose=jnp.asarray(T0, jnp.float32))
+    state, host, edits = add_keyframe(state, ss.host, fd, fd.depth, 0, T0, None, None, cam, cfg)
+    times["host"] += time.perf_counter() - t0
+    t0 = time.perf_counter()
+    state, mloss = map_step(state, cfg.init_iters, cam, cfg)
+    jax.block_until_ready(state)
+    times["map"] += time.perf_counter() - t0
+    info_d = {"frame": 0, "has_depth": bool(np.asarray(fd.depth_valid).any()), "tracking": OK, "keyframe": True, "new": edits["new"],
+              "map_loss": float(mloss)}
+    return state, host, info_d, T0
+
+
+def _next_frame(ss: Session, frame: Frame, fd: FrameData, times: dict, t0: float):
+    cfg, cam = ss.config, ss.camera
+    i = ss.n_frames
+    host = ss.host
+    has_depth = bool(np.asarray(fd.depth_valid).any())
+    info_d: dict = {"frame": i, "has_depth": has_depth}
+    prev = ss.state
+    state, info = track_step(prev, fd, cam, cfg)
+    if cfg.oracle_poses:
+        state, info, host = _oracle_pose(state, info, host, frame, cam, prev.pose)
+    info = jax.device_get(info)
+    times["track"] += time.perf_counter() - t0
+    t0 = time.perf_counter()
+    host = host.replace(n_track_iters=host.n_track_iters + int(info.iters))
+    info_d.update(track_loss=float(info.loss), iters=int(info.iters))
+    if not tracking_ok(info):
+        host = host.replace(diverged=host.diverged + (i,), lost_run=host.lost_run + 1)
+        log.warning("frame %d: tracking diverged (loss %s); pose replaced by the motion prediction", i, info.loss)
+        if host.lost_run >= 5:
+            raise SlamError(f"tracking diverged in 5 consecutive frames (last: {frame_name(frame)}, loss {info.loss})")
+        T_pred = np.asarray(prev.velocity @ prev.pose)
+        state = prev.replace(pose=jnp.asarray(T_pred), frame=prev.frame + 1)
+        info_d.update(tracking=OK, keyframe=False)
+        times["host"] += time.perf_counter() - t0
+        return state, host, info_d, T_pred
+    host = host.replace(lost_run=0)
+    info_d["tracking"] = OK
+    pose_cw = np.asarray(info.pose, np.float64)
+    kf, kinfo = keyframe_rule(host, state, info, pose_cw, i, has_depth, cfg)
+    info_d.update(keyframe=kf, **kinfo)
+    if kf:
+        need = insertion_mask(info.depth, np.asarray(fd.depth_valid), info.alpha, info.depth_render,
+                              cfg.insert_alpha, cfg.insert_depth_err, np.asarray(fd.rgb_valid))
+        state, host, edits = add_keyframe(state, host, fd, jnp.asarray(info.depth), i, pose_cw, info.visible, need,
+                                          cam, cfg)
+        info_d["new"] = edits["new"]
+        times["host"] += time.perf_counter() - t0
+        t0 = time.perf_counter()
+        state, mloss = map_step(state, cfg.map_iters_kf, cam, cfg)
+        # the keyframe's pose as mapping refined it is where the next frame starts from
+        state = state.replace(pose=state.kfs.poses[host.n_keyframes - 1])
+        info_d["map_loss"] = float(mloss)
+        times["map"] += time.perf_counter() - t0
+    elif cfg.map_iters_frame > 0:
+        times["host"] += time.perf_counter() - t0
+        t0 = time.perf_counter()
+        state, _ = map_step(state, cfg.map_iters_frame, cam, cfg)
+        jax.block_until_ready(state.gmap.means)
+        times["map"] += time.perf_counter() - t0
+    else:
+        times["host"] += time.perf_counter() - t0
+    return state, host, info_d, pose_cw
+
+
+def tracking_ok(info: TrackInfo) -> bool:
+    """The tracking check: finite pose and loss below ``max_track_loss`` (``info.ok``) and a
+    rotation that is still orthonormal."""
+    R = np.asarray(info.pose, np.float64)[:3, :3]
+    return bool(info.ok) and np.allclose(R.T @ R, np.eye(3), atol=1e-3)
+
+
+def keyframe_rule(host: HostState, state: SlamState, info: TrackInfo, pose_cw: np.ndarray, i: int, has_depth: bool,
+                  cfg: SlamConfig) -> tuple[bool, dict]:
+    """Is frame ``i`` (tracked at ``pose_cw``) a keyframe? The covisibility/distance rule
+    against the newest keyframe (:func:`keyframes.is_keyframe`); a frame without depth
+    cannot seed Gaussians and never is one."""
+    last = host.n_keyframes - 1
+    dist = KF.camera_distance(pose_cw, np.asarray(state.kfs.poses[last]))
+    kf, kinfo = KF.is_keyframe(
+        info.visible, host.kf_visible[last], dist, host.kf_median_depth[last], i - host.last_kf_frame,
+        iou_thresh=cfg.kf_iou, min_dist=cfg.kf_min_dist, max_dist=cfg.kf_max_dist, max_interval=cfg.kf_max_interval,
+    )
+    return kf and has_depth, {k: float(v) for k, v in kinfo.items()}
+
+
+def _oracle_pose(state: SlamState, info: TrackInfo, host: HostState, frame: Frame, cam: Camera, T_prev):
+    """A study tool (``oracle_poses``): replace the tracked pose by the ground truth, so that
+    the map can be measured apart from the tracker. The ground-truth world is tied to the
+    map's world at the first frame that has a ground-truth pose; frames before it (and any
+    without ground truth) keep their tracked pose. Never a result of the SLAM system."""
+    if frame.pose_c2w is None:
+        return state, info, host
+    G_wc = np.asarray(frame.pose_c2w, np.float64)
+    M = host.oracle_M
+    if M is None:
+        M = inv_pose(np.asarray(info.pose, np.float64)) @ inv_pose(G_wc)
+        host = host.replace(oracle_M=M)
+    T = jnp.asarray(inv_pose(M @ G_wc), jnp.float32)
+    out = render_view(state.gmap, T, cam)
+    state = state.replace(pose=T, velocity=jnp.asarray(np.asarray(T) @ inv_pose(np.asarray(T_prev)), jnp.float32))
+    info = info._replace(pose=T, visible=out.visible & state.gmap.active, alpha=out.alpha,
+                         depth_render=out.depth, color_render=out.color)
+    return state, info, host
+
+
+def finish(ss: Session) -> SlamResult:
+    """The closing map refinement (``final_refine_iters``, timed as mapping) and the result.
+    ``ss`` itself is unchanged (a session can be finished, saved, or go on)."""
+    if ss.n_frames == 0:
+        raise SlamError("no frames")
+    cfg, cam, state, host = ss.config, ss.camera, ss.state, ss.host
+    t0 = time.perf_counter()
+    if cfg.final_refine_iters > 0:
+        state, _ = refine_step(state, cfg.final_refine_iters, cam, cfg)
+    jax.block_until_ready(state)
+    host = host.add_times(map=time.perf_counter() - t0 if cfg.final_refine_iters > 0 else 0.0,
+                          wall=time.perf_counter() - t0)
+    tracked = np.stack(host.tracked_c2w)
+    poses = tracked.copy()
+    kf_poses = np.asarray(state.kfs.poses, np.float64)
+    for slot, fi in enumerate(host.kf_frames):
+        poses[fi] = inv_pose(kf_poses[slot])
+    n = host.n_frames
+    wall = host.time_wall_s
+    counts = {s: sum(t == s for t in host.tracking) for s in ("ok", "lost", "relocalised")}
+    stats = {
+        "frames": n, "wall_s": wall, "fps": n / wall, "keyframes": host.n_keyframes,
+        "gaussians": G.num_active(state.gmap), "capacity": state.gmap.capacity, "grow_events": host.n_grow,
+        "densified": host.densified,
+        "time_track_s": host.time_track_s, "time_map_s": host.time_map_s, "time_host_s": host.time_host_s,
+        "time_depth_s": host.time_depth_s,
+        "mean_track_iters": host.n_track_iters / max(n - 1, 1), "diverged_frames": len(host.diverged),
+        **{f"frames_{k}": v for k, v in counts.items()},
+    }
+    return SlamResult(np.asarray(host.timestamps), poses, tracked, list(host.kf_frames), state.gmap, cam, state,
+                      list(host.diverged), stats, list(host.frame_info), list(host.tracking))
