@@ -2,12 +2,20 @@
 
     python -m experiments.tum --seq fr3_teddy [--data DIR] [--depth sensor|fastdepth|unidepth:PATH]
         [--no-filter] [--config FILE] [--max-frames N] [--stride S] [--scale F] [--out DIR] [--seed N]
-        [--set key=value ...] [--help-config]
+        [--set key=value ...] [--help-config] [--checkpoint-every N] [--resume DIR]
 
-Outputs in --out: trajectory.txt (TUM format, every frame), keyframes.txt, metrics.json
-(ATE SE(3)/Sim(3) on keyframes and all frames, PSNR/SSIM/LPIPS on every 5th non-keyframe,
-fps, wall time, counts, peak memory, config), map.ply (3DGS layout), render_*.png (input |
-render | depth) and trajectory.png.
+Outputs in --out: trajectory.txt (TUM format, every frame that has a pose), tracking.txt
+(every frame: timestamp and tracking state ok / lost / relocalised; lost frames have no
+pose in trajectory.txt), keyframes.txt, metrics.json (ATE SE(3)/Sim(3) on keyframes and on
+all posed frames, with the counts; PSNR/SSIM/LPIPS on every 5th non-keyframe, fps, wall
+time, counts, peak memory, config), map.ply (3DGS layout), render_*.png (input | render |
+depth) and trajectory.png. Every output is written to a temporary file and renamed: a
+failed write (disk full) leaves no half-written file.
+
+With --checkpoint-every N the whole run state is saved to --out/checkpoint.npz after every
+N-th frame and after the last (atomically); --resume DIR continues the run saved in DIR
+(same sequence and options; its outputs go to DIR unless --out says otherwise) and gives
+the same trajectory and map as the uninterrupted run.
 """
 from __future__ import annotations
 
@@ -54,7 +62,10 @@ def trajectory_metrics(result, gt) -> dict:
     from udgs_jax.eval import associate_trajectories, ate, rpe
 
     m: dict = {}
-    est = Trajectory(result.timestamps, result.poses_c2w)
+    posed = result.posed
+    # frames whose tracking was lost have no pose: the ATE is over the posed frames
+    m.update(frames_posed=int(posed.sum()), frames_lost=int((~posed).sum()))
+    est = Trajectory(result.timestamps[posed], result.poses_c2w[posed])
     kf = result.kf_frames
     est_kf = Trajectory(result.timestamps[kf], result.poses_c2w[kf])
     for name, tr in (("all", est), ("keyframes", est_kf)):
@@ -70,7 +81,7 @@ def trajectory_metrics(result, gt) -> dict:
                 m[f"ate_{al}_{name}_error"] = str(e)
     try:
         ie, ig = associate_trajectories(est, gt, 0.02)
-        dt = float(np.median(np.diff(result.timestamps))) if len(result.timestamps) > 1 else 1.0
+        dt = float(np.median(np.diff(est.timestamps))) if len(est) > 1 else 1.0
         r1 = rpe(est, gt, delta=1, max_diff=0.02)
         step = np.sqrt(np.mean(np.sum(np.diff(gt.positions[ig], axis=0) ** 2, axis=1)))
         m.update(rpe_1frame_trans_cm=100 * r1.trans_rmse, rpe_1frame_rot_deg=r1.rot_rmse,
@@ -87,11 +98,15 @@ def trajectory_metrics(result, gt) -> dict:
 def _save_row(path: Path, rgb: np.ndarray, o) -> None:
     import cv2
 
+    from udgs_jax.atomic import atomic_path
+
     img = np.clip(np.asarray(o.color), 0, 1)
     a = np.asarray(o.alpha)
     d = np.where(a > 0.5, np.asarray(o.depth) / np.maximum(a, 1e-6), 0)
     row = np.concatenate([rgb, (img * 255).astype(np.uint8), _depth_colormap(d)], 1)
-    cv2.imwrite(str(path), row[..., ::-1])
+    with atomic_path(path) as tmp:
+        if not cv2.imwrite(str(tmp), row[..., ::-1]):
+            raise OSError(f"{path}: cv2.imwrite failed")
 
 
 def render_metrics(result, seq, out: Path, every: int = 5, max_png: int = 8, worst: int = 3) -> tuple[dict, list]:
@@ -110,7 +125,8 @@ def render_metrics(result, seq, out: Path, every: int = 5, max_png: int = 8, wor
 
     lp = default_lpips()
     kfs = set(result.kf_frames)
-    jobs = [(i, "frame") for i in range(0, len(seq), every) if i not in kfs]
+    posed = result.posed
+    jobs = [(i, "frame") for i in range(0, len(result.timestamps), every) if i not in kfs and posed[i]]
     jobs += [(i, "keyframe") for i in result.kf_frames]
     per_frame, renders = [], {}
     n_png = 0
@@ -151,8 +167,10 @@ def plot_trajectory(result, seq, out: Path) -> None:
     from udgs_jax.data.trajectory import Trajectory
     from udgs_jax.eval import associate_trajectories, ate
 
+    from udgs_jax.atomic import atomic_path
+
     gt = seq.gt_trajectory
-    est = Trajectory(result.timestamps, result.poses_c2w)
+    est = Trajectory(result.timestamps[result.posed], result.poses_c2w[result.posed])
     r = ate(est, gt, align="sim3", max_diff=0.02)
     ie, ig = associate_trajectories(est, gt, 0.02)
     pe = r.alignment.apply_points(est.positions[ie])
@@ -165,9 +183,11 @@ def plot_trajectory(result, seq, out: Path) -> None:
         a_.set_ylabel("xyz"[y] + " [m]")
         a_.axis("equal")
     ax[0].legend()
-    fig.suptitle(f"{seq.name}: ATE Sim(3) {100 * r.rmse:.2f} cm")
+    fig.suptitle(f"{seq.name}: ATE Sim(3) {100 * r.rmse:.2f} cm" + (
+        f" ({len(est)} of {len(result.timestamps)} frames posed)" if len(est) < len(result.timestamps) else ""))
     fig.tight_layout()
-    fig.savefig(out / "trajectory.png", dpi=100)
+    with atomic_path(out / "trajectory.png") as tmp:
+        fig.savefig(tmp, dpi=100)
     plt.close(fig)
 
 
@@ -181,16 +201,66 @@ def evaluate(result, seq, out: Path, every: int = 5, max_png: int = 8) -> dict:
         m.update(trajectory_metrics(result, gt))
     summary, per_frame = render_metrics(result, seq, out, every, max_png)
     m.update(summary)
-    with open(out / "render_metrics.json", "w") as f:
-        json.dump({"protocol": "final map rendered at the estimated pose of every %d-th non-keyframe and at every "
-                   "keyframe (refined pose); PSNR on valid pixels, SSIM 11x11 sigma 1.5, LPIPS AlexNet v0.1" % every,
-                   "frames": per_frame}, f, indent=1)
+    write_json(out / "render_metrics.json", {
+        "protocol": "final map rendered at the estimated pose of every %d-th non-keyframe (frames with a pose) and "
+        "at every keyframe (refined pose); PSNR on valid pixels, SSIM 11x11 sigma 1.5, LPIPS AlexNet v0.1" % every,
+        "frames": per_frame})
     if has_gt:
         try:
             plot_trajectory(result, seq, out)
+        except OSError:
+            raise
         except Exception as e:  # plotting is a convenience
             logging.warning("trajectory.png not written: %s", e)
     return m
+
+
+def write_json(path: Path, obj) -> None:
+    """``obj`` as indented JSON, atomically (temporary file, then rename)."""
+    from udgs_jax.atomic import write_text
+
+    write_text(path, json.dumps(obj, indent=1, default=float))
+
+
+def write_outputs(res, out: Path) -> int:
+    """trajectory.txt (posed frames), tracking.txt (every frame), keyframes.txt, map.ply,
+    each atomically. Returns the number of Gaussians written."""
+    from udgs_jax import gaussians as G
+    from udgs_jax.atomic import atomic_path, write_text
+    from udgs_jax.data.trajectory import Trajectory, write_tum_trajectory
+
+    posed = res.posed
+    with atomic_path(out / "trajectory.txt") as tmp:
+        write_tum_trajectory(tmp, Trajectory(res.timestamps[posed], res.poses_c2w[posed]))
+    lines = ["# timestamp tracking_state (ok | lost: no pose, not in trajectory.txt | relocalised)"]
+    lines += [f"{t:.6f} {s}" for t, s in zip(res.timestamps, res.tracking)]
+    write_text(out / "tracking.txt", "\n".join(lines) + "\n")
+    kf = res.kf_frames
+    with atomic_path(out / "keyframes.txt") as tmp:
+        write_tum_trajectory(tmp, Trajectory(res.timestamps[kf], res.poses_c2w[kf]))
+    with atomic_path(out / "map.ply") as tmp:
+        return G.save_ply(tmp, res.gmap)
+
+
+def _resume_session(path: Path, seq, cfg):
+    """The session saved in ``path``, checked against this command's frames and config."""
+    from udgs_jax.slam.checkpoint import CheckpointError, load_checkpoint
+
+    ss = load_checkpoint(path)
+    n = ss.n_frames
+    if n > len(seq):
+        raise CheckpointError(f"{path}: the checkpoint has {n} frames, the sequence only {len(seq)}")
+    if not np.array_equal(np.asarray(ss.host.timestamps), np.asarray(seq.timestamps[:n])):
+        raise CheckpointError(f"{path}: its first {n} frames are not this command's (another sequence, --stride "
+                              "or --max-frames?)")
+    mine, theirs = cfg.to_dict(), ss.config.to_dict()
+    diff = [f"{k} (checkpoint {theirs[k]!r}, now {mine[k]!r})" for k in mine if k != "progress" and mine[k] != theirs[k]]
+    if diff:
+        raise CheckpointError(f"{path}: the config differs from the checkpoint's: " + ", ".join(diff[:6])
+                              + "; resume with the options that started the run")
+    if ss.camera != seq.camera:
+        raise CheckpointError(f"{path}: camera {ss.camera} differs from the sequence's {seq.camera} (--scale?)")
+    return ss.replace(config=ss.config.replace(progress=cfg.progress))
 
 
 def main(argv=None) -> int:
@@ -208,6 +278,10 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--help-config", action="store_true", help="list every config key and exit")
     p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--checkpoint-every", type=int, default=0, metavar="N",
+                   help="save the run state to OUT/checkpoint.npz after every N-th frame and the last (0 = never)")
+    p.add_argument("--resume", default=None, metavar="DIR",
+                   help="continue the run saved in DIR/checkpoint.npz (outputs to DIR unless --out is given)")
     from udgs_jax.viz import add_viewer_args, viewer_from_args
 
     add_viewer_args(p)
@@ -222,10 +296,9 @@ def main(argv=None) -> int:
         return 0
     from udgs_jax.data.tum import DataError, resolve_sequence
     from udgs_jax.data.dataset import open_dataset  # TUM, or a Replica scene (room0, ...) by its layout
-    from udgs_jax.data.trajectory import Trajectory, write_tum_trajectory
     from udgs_jax.depth import make_depth_source
-    from udgs_jax import gaussians as G
     from udgs_jax.slam import SlamError, run
+    from udgs_jax.slam.checkpoint import save_checkpoint
 
     overrides = _parse_set(args.set)
     if args.no_filter:
@@ -245,8 +318,24 @@ def main(argv=None) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     depth_name = args.depth
-    out = Path(args.out or REPO / "experiments" / "out" / f"{args.seq}_{depth_name.split(':')[0]}")
+    out = Path(args.out or args.resume or REPO / "experiments" / "out" / f"{args.seq}_{depth_name.split(':')[0]}")
     out.mkdir(parents=True, exist_ok=True)
+    session = None
+    if args.resume:
+        try:
+            session = _resume_session(Path(args.resume), seq, cfg)
+        except SlamError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+        logging.info("resuming %s after frame %d of %d", args.resume, session.n_frames, len(seq))
+    start = 0 if session is None else session.n_frames
+    frames = (seq[i] for i in range(start, len(seq)))
+    every = max(int(args.checkpoint_every), 0)
+
+    def checkpoint(ss):
+        if every and (ss.n_frames % every == 0 or ss.n_frames == len(seq)):
+            save_checkpoint(out, ss)
+
     depth_fn = None
     if depth_name != "sensor":
         src = make_depth_source(depth_name, cache_dir=REPO / ".cache" / "depth", sequence_key=f"{seq.name}_s{args.scale}")
@@ -254,30 +343,42 @@ def main(argv=None) -> int:
     viewer = viewer_from_args(args, seq.name)  # --rerun / --rerun-save: the live view
     t0 = time.perf_counter()
     try:
-        res = run(seq, cfg, depth_fn, on_view=viewer.on_view if viewer else None)
+        res = run(frames, cfg, depth_fn, total=len(seq) - start, on_view=viewer.on_view if viewer else None,
+                  session=session, on_session=checkpoint if every else None)
     except (SlamError, DataError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        if every and (out / "checkpoint.npz").is_file():
+            print(f"the run up to the last checkpoint is in {out / 'checkpoint.npz'} (--resume {out})", file=sys.stderr)
+        return 1
+    except OSError as e:  # e.g. disk full while writing a checkpoint: the previous one is intact
         print(f"error: {e}", file=sys.stderr)
         return 1
     wall = time.perf_counter() - t0
     if viewer:
         viewer.finish(res)
 
-    write_tum_trajectory(out / "trajectory.txt", Trajectory(res.timestamps, res.poses_c2w))
-    kf = res.kf_frames
-    write_tum_trajectory(out / "keyframes.txt", Trajectory(res.timestamps[kf], res.poses_c2w[kf]))
-    n_ply = G.save_ply(out / "map.ply", res.gmap)
-    t1 = time.perf_counter()
-    metrics = evaluate(res, seq, out)
-    metrics.update({
-        "sequence": seq.name, "frames": len(res.timestamps), "resolution": [res.camera.width, res.camera.height],
-        "depth": depth_name, "filter": cfg.depth_filter, "fps": len(res.timestamps) / wall, "wall_s": wall,
-        "eval_s": time.perf_counter() - t1, "keyframes": len(kf), "gaussians": n_ply,
-        "diverged_frames": res.diverged, "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
-        "stats": res.stats, "config": cfg.to_dict(),
-        "command": "python -m experiments.tum " + " ".join(sys.argv[1:] if argv is None else argv),
-    })
-    with open(out / "metrics.json", "w") as f:
-        json.dump(metrics, f, indent=1, default=float)
+    try:
+        n_ply = write_outputs(res, out)
+        t1 = time.perf_counter()
+        metrics = evaluate(res, seq, out)
+        n_run = len(res.timestamps) - start
+        metrics.update({
+            "sequence": seq.name, "frames": len(res.timestamps), "resolution": [res.camera.width, res.camera.height],
+            "depth": depth_name, "filter": cfg.depth_filter, "fps": n_run / wall, "wall_s": wall,
+            "eval_s": time.perf_counter() - t1, "keyframes": len(res.kf_frames), "gaussians": n_ply,
+            "tracking": {s: res.tracking.count(s) for s in ("ok", "relocalised", "lost")},
+            "diverged_frames": res.diverged, "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+            "stats": res.stats, "config": cfg.to_dict(),
+            "resumed_after_frame": start if session is not None else None,
+            "command": "python -m experiments.tum " + " ".join(sys.argv[1:] if argv is None else argv),
+        })
+        write_json(out / "metrics.json", metrics)
+    except OSError as e:  # disk full: every output is whole or absent, never half-written
+        print(f"error: writing the outputs to {out} failed: {e}", file=sys.stderr)
+        if every:
+            print(f"the finished run is in {out / 'checkpoint.npz'}: --resume {out} writes the outputs again",
+                  file=sys.stderr)
+        return 1
     keys = ["ate_sim3_all_cm", "ate_se3_all_cm", "sim3_scale_all", "rpe_ratio_1frame", "psnr", "ssim", "lpips",
             "psnr_kf", "ssim_kf", "lpips_kf", "fps", "keyframes", "gaussians"]
     print(json.dumps({k: metrics.get(k) for k in keys}, default=float))

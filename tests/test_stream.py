@@ -1,26 +1,26 @@
-"""The frame-at-a-time API (udgs_jax.slam.start / step / finish) and determinism.
-
-A short synthetic run (80x60, 6 frames, a few iterations: what is tested is the
-bookkeeping and bit-for-bit equality, not accuracy, which tests/test_slam.py covers).
-"""
+"""The frame-at-a-time API (udgs_jax.slam.start / step / finish) and determinism, on a
+short synthetic sequence read through the TUM reader (tests/synthetic_tum.py: 80x60,
+6 frames, few iterations)."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from test_slam import FAST, synthetic_frames
+from synthetic_tum import CFG, open_synthetic, render_frames, write_sequence
 from udgs_jax import slam
-from udgs_jax.slam import SlamConfig
 
-# Few iterations, a keyframe every other frame (window, random past views and the closing
-# refinement all draw from the PRNG key), densification on.
-CFG = SlamConfig(**{**FAST, "init_iters": 30, "map_iters_kf": 5, "track_iters": 15, "final_refine_iters": 10,
-                    "kf_max_interval": 2, "densify_grad": 1e-4, "capacity": 4096})
+N = 6
 
 
 @pytest.fixture(scope="module")
-def frames():
-    return synthetic_frames(6)
+def seq_dir(tmp_path_factory):
+    return write_sequence(tmp_path_factory.mktemp("stream"), render_frames(N))
+
+
+@pytest.fixture(scope="module")
+def frames(seq_dir):
+    s = open_synthetic(seq_dir)
+    return [s[i] for i in range(len(s))]
 
 
 def assert_same_run(a, b):
@@ -48,7 +48,8 @@ def test_step_loop_is_run(frames, reference):
     assert ss.n_frames == len(frames) and ss.host.kf_frames == tuple(reference.kf_frames)
     res = slam.finish(ss)
     assert_same_run(res, reference)
-    assert len(res.kf_frames) >= 3 and res.stats["densified"] > 0  # the test exercises window and densification
+    # the run exercises the window, densification and both buffers' growth
+    assert len(res.kf_frames) >= 3 and res.stats["densified"] > 0 and res.stats["grow_events"] >= 2
     for info in infos:
         assert info["tracking"] == "ok"
         for k in ("time_track_s", "time_map_s", "time_host_s"):
