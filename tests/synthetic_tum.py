@@ -34,10 +34,19 @@ CFG = SlamConfig(**{**FAST, "init_iters": 30, "map_iters_kf": 5, "track_iters": 
                     "kf_max_interval": 2, "densify_grad": 1e-4, "capacity": 1024, "kf_capacity": 2})
 
 
-def render_frames(n: int, scene_seed: int = 0, start: int = 0):
+def other_scene() -> dict:
+    """A different room for cuts: the box room 0.8 m farther away, its colours permuted and
+    darkened (neither geometry nor colours agree with the first)."""
+    sc = dict(_scene(0))
+    sc["means"] = sc["means"] + np.array([0.3, 0.0, 0.8], np.float32)
+    sc["colors"] = 0.6 * sc["colors"][:, ::-1] ** 2
+    return sc
+
+
+def render_frames(n: int, start: int = 0, scene: dict | None = None):
     """``[(rgb uint8 [60, 80, 3], depth float32 [60, 80] m, T_wc float64 [4, 4])]`` along the
-    test trajectory (poses ``start .. start + n - 1``) in scene ``scene_seed``."""
-    sc = _scene(scene_seed)
+    test trajectory (poses ``start .. start + n - 1``) in ``scene`` (the box room if None)."""
+    sc = _scene(0) if scene is None else scene
     out = []
     for T_wc in _trajectory(start + n)[start:]:
         o = render(sc["means"], sc["scales"], sc["quats"], sc["colors"], sc["opacities"], CAM,

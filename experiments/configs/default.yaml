@@ -54,6 +54,14 @@ rgb_grad_mult: 1.1
 const_velocity: true
 # A frame whose final tracking loss exceeds this (or is not finite) is flagged as diverged.
 max_track_loss: 1.0
+# A frame is lost (then relocalised, udgs_jax/slam/relocalise.py) when less than this fraction of its valid pixels agrees with the map rendered at the tracked pose (0 = only the loss test).
+lost_agreement: 0.3
+# ... a pixel agrees when covered (opacity > 0.5), its mean absolute colour error is below this ...
+agree_color: 0.1
+# ... and, where it has depth, its expected depth is within this fraction of it.
+agree_depth: 0.25
+# A lost frame is tracked again from this many best-agreeing keyframe poses (and the last good pose); 0 = no relocalisation (lost frames stay lost).
+reloc_candidates: 3
 # Weight lambda of the photometric term in Eq. 10 (1 - lambda on depth).
 lambda_color: 0.5
 # New keyframe when covisibility IoU with the last keyframe is below this (and kf_min_dist holds).

@@ -36,8 +36,10 @@ track_gn_iters: 8
 track_gn_eps: 0.0005
 # ... or when an accepted step lowers the robust cost by less than this fraction.
 track_gn_rtol: 0.001
-# With track_scale < 1, 'gn' then refines at full resolution with at most this many linearisations (coarse to fine; 0 = off).
+# With track_scale < 1, 'gn' then refines at full resolution with at most this many linearisations (coarse to fine; 0 = off; the first is at the coarse result, so 2 is the least that moves it).
 track_gn_fine_iters: 0
+# 'gn' estimates the affine exposure (a, b) with the pose (8x8 system), else keeps the previous frame's (6x6). Off as Adam's track_lr_exposure 0: solved per frame, it drifts with the map colours along their shared gauge (measured on fr1_xyz: (a, b) -> (-0.06, -0.06) in 30 frames, rendered PSNR -4 dB).
+track_gn_exposure: false
 # Initial Levenberg-Marquardt damping mu of (H + mu diag H) delta = -g (adapted per step).
 track_lm_damping: 0.001
 # 'gn' Huber threshold in robust standard deviations (1.4826 x median |r|, re-estimated at each linearisation, per colour / depth term; the first linearisations start at 4 and shrink to it): least squares inside, L1 (the tracking loss) beyond.
@@ -52,6 +54,14 @@ rgb_grad_mult: 1.1
 const_velocity: true
 # A frame whose final tracking loss exceeds this (or is not finite) is flagged as diverged.
 max_track_loss: 1.0
+# A frame is lost (then relocalised, udgs_jax/slam/relocalise.py) when less than this fraction of its valid pixels agrees with the map rendered at the tracked pose (0 = only the loss test).
+lost_agreement: 0.3
+# ... a pixel agrees when covered (opacity > 0.5), its mean absolute colour error is below this ...
+agree_color: 0.1
+# ... and, where it has depth, its expected depth is within this fraction of it.
+agree_depth: 0.25
+# A lost frame is tracked again from this many best-agreeing keyframe poses (and the last good pose); 0 = no relocalisation (lost frames stay lost).
+reloc_candidates: 3
 # Weight lambda of the photometric term in Eq. 10 (1 - lambda on depth).
 lambda_color: 0.9
 # New keyframe when covisibility IoU with the last keyframe is below this (and kf_min_dist holds).

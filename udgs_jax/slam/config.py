@@ -54,6 +54,12 @@ DOCS: dict[str, str] = {
     "rgb_grad_mult": "Tracking photometric mask: image gradient above this times its median (MonoGS 1.1).",
     "const_velocity": "Start tracking from the constant-velocity prediction (else from the previous pose).",
     "max_track_loss": "A frame whose final tracking loss exceeds this (or is not finite) is flagged as diverged.",
+    "lost_agreement": "A frame is lost (then relocalised, udgs_jax/slam/relocalise.py) when less than this fraction "
+    "of its valid pixels agrees with the map rendered at the tracked pose (0 = only the loss test).",
+    "agree_color": "... a pixel agrees when covered (opacity > 0.5), its mean absolute colour error is below this ...",
+    "agree_depth": "... and, where it has depth, its expected depth is within this fraction of it.",
+    "reloc_candidates": "A lost frame is tracked again from this many best-agreeing keyframe poses (and the last "
+    "good pose); 0 = no relocalisation (lost frames stay lost).",
     "lambda_color": "Weight lambda of the photometric term in Eq. 10 (1 - lambda on depth).",
     # -- keyframes ----------------------------------------------------------------------
     "kf_iou": "New keyframe when covisibility IoU with the last keyframe is below this (and kf_min_dist holds).",
@@ -148,6 +154,10 @@ class SlamConfig:
     rgb_grad_mult: float = 1.1
     const_velocity: bool = True
     max_track_loss: float = 1.0
+    lost_agreement: float = 0.3
+    agree_color: float = 0.1
+    agree_depth: float = 0.25
+    reloc_candidates: int = 3
     lambda_color: float = 0.5
 
     kf_iou: float = 0.9

@@ -35,10 +35,11 @@ from udgs_jax.geometry import Camera
 from udgs_jax.seeding import insertion_mask
 from udgs_jax.slam import keyframes as KF
 from udgs_jax.slam.config import SlamConfig
-from udgs_jax.slam.host import LOST, OK, HostState
+from udgs_jax.slam.host import LOST, OK, RELOCALISED, HostState
 from udgs_jax.slam.inputs import SlamError, check_frame, frame_name, prepare_frame
 from udgs_jax.slam.mapping import map_step, refine_step
 from udgs_jax.slam.new_keyframe import add_keyframe
+from udgs_jax.slam.relocalise import relocalise, tracked_agreement
 from udgs_jax.slam.state import FrameData, SlamState, init_state
 from udgs_jax.slam.tracking import TrackInfo, render_view, track_step
 
@@ -154,7 +155,7 @@ def step_frame(ss: Session, frame: Frame, depth: Optional[np.ndarray] = None) ->
     info_d.update({f"time_{k}_s": v for k, v in times.items()})
     host = host.replace(
         timestamps=host.timestamps + (float(frame.timestamp),),
-        tracked_c2w=host.tracked_c2w + (inv_pose(pose_cw),),
+        tracked_c2w=host.tracked_c2w + (inv_pose(pose_cw) if np.isfinite(pose_cw).all() else np.full((4, 4), np.nan),),
         tracking=host.tracking + (info_d["tracking"],),
         frame_info=host.frame_info + (info_d,),
     ).add_times(**times, wall=time.perf_counter() - t_begin)
@@ -197,21 +198,36 @@ def _next_frame(ss: Session, frame: Frame, fd: FrameData, times: dict, t0: float
     times["track"] += time.perf_counter() - t0
     t0 = time.perf_counter()
     host = host.replace(n_track_iters=host.n_track_iters + int(info.iters))
-    info_d.update(track_loss=float(info.loss), iters=int(info.iters))
-    if not tracking_ok(info):
-        host = host.replace(diverged=host.diverged + (i,), lost_run=host.lost_run + 1)
-        log.warning("frame %d: tracking diverged (loss %s); pose replaced by the motion prediction", i, info.loss)
-        if host.lost_run >= 5:
-            raise SlamError(f"tracking diverged in 5 consecutive frames (last: {frame_name(frame)}, loss {info.loss})")
-        T_pred = np.asarray(prev.velocity @ prev.pose)
-        state = prev.replace(pose=jnp.asarray(T_pred), frame=prev.frame + 1)
-        info_d.update(tracking=OK, keyframe=False)
+    ok, agree = tracking_check(info, state, fd, cfg)
+    info_d.update(track_loss=float(info.loss), iters=int(info.iters), agreement=agree)
+    tracking = OK
+    if not ok:
+        host = host.replace(diverged=host.diverged + (i,))
         times["host"] += time.perf_counter() - t0
-        return state, host, info_d, T_pred
+        t0 = time.perf_counter()
+        r = relocalise(prev, fd, cam, cfg, host.n_keyframes, lambda inf, st: tracking_check(inf, st, fd, cfg))
+        times["track"] += time.perf_counter() - t0
+        t0 = time.perf_counter()
+        info_d["reloc_candidates"] = r.candidates
+        if not r.ok:
+            host = host.replace(lost_run=host.lost_run + 1)
+            log.warning("%s: tracking lost (loss %.4g, agreement %.2f; relocalisation from %d candidates failed): "
+                        "no pose", frame_name(frame), float(info.loss), agree, len(r.candidates))
+            # the map is not touched; the next frame starts from the last good pose
+            state = prev.replace(velocity=jnp.eye(4, dtype=jnp.float32), frame=prev.frame + 1)
+            info_d.update(tracking=LOST, keyframe=False)
+            times["host"] += time.perf_counter() - t0
+            return state, host, info_d, np.full((4, 4), np.nan)
+        state, info, tracking = r.state, r.info, RELOCALISED
+        info_d.update(track_loss=float(info.loss), agreement=r.agreement)
+        log.warning("%s: tracking failed (agreement %.2f), relocalised (agreement %.2f, after %d lost frames)",
+                    frame_name(frame), agree, r.agreement, host.lost_run)
     host = host.replace(lost_run=0)
-    info_d["tracking"] = OK
+    info_d["tracking"] = tracking
     pose_cw = np.asarray(info.pose, np.float64)
     kf, kinfo = keyframe_rule(host, state, info, pose_cw, i, has_depth, cfg)
+    # not at a relocalised frame: its pose is the least sure, and a wrong one would seed a ghost map
+    kf = kf and tracking == OK
     info_d.update(keyframe=kf, **kinfo)
     if kf:
         need = insertion_mask(info.depth, np.asarray(fd.depth_valid), info.alpha, info.depth_render,
@@ -237,11 +253,15 @@ def _next_frame(ss: Session, frame: Frame, fd: FrameData, times: dict, t0: float
     return state, host, info_d, pose_cw
 
 
-def tracking_ok(info: TrackInfo) -> bool:
-    """The tracking check: finite pose and loss below ``max_track_loss`` (``info.ok``) and a
-    rotation that is still orthonormal."""
+def tracking_check(info: TrackInfo, state: SlamState, fd: FrameData, cfg: SlamConfig) -> tuple[bool, float]:
+    """``(ok, agreement)``: the optimiser's test (finite pose and loss below
+    ``max_track_loss``, ``info.ok``; a rotation still orthonormal) and, with
+    ``lost_agreement`` > 0, the map's agreement with the frame at the tracked pose
+    (:func:`udgs_jax.slam.relocalise.agreement`)."""
     R = np.asarray(info.pose, np.float64)[:3, :3]
-    return bool(info.ok) and np.allclose(R.T @ R, np.eye(3), atol=1e-3)
+    ok = bool(info.ok) and bool(np.allclose(R.T @ R, np.eye(3), atol=1e-3))
+    agree = tracked_agreement(info, fd, state.exposure, cfg) if ok else 0.0
+    return ok and agree >= cfg.lost_agreement, agree
 
 
 def keyframe_rule(host: HostState, state: SlamState, info: TrackInfo, pose_cw: np.ndarray, i: int, has_depth: bool,
