@@ -310,6 +310,16 @@ class TumSequence:
         if not rgb_all:
             raise DataError(f"{self.path / 'rgb.txt'}: lists no images")
         all_ts = np.array([t for t, _ in rgb_all], np.float64)
+        # Frames are played in list order: an unsorted or repeated timestamp would feed the
+        # tracker frames out of order (or twice) without anything looking wrong.
+        back = np.flatnonzero(np.diff(all_ts) <= 0)
+        if back.size:
+            j = int(back[0])
+            what = "duplicated" if all_ts[j + 1] == all_ts[j] else "unsorted"
+            raise DataError(
+                f"{self.path / 'rgb.txt'}: timestamps must increase; entry {j + 2} ({rgb_all[j + 1][1].name}, "
+                f"t={all_ts[j + 1]:.6f}) follows t={all_ts[j]:.6f} ({what}; {back.size} such entries)"
+            )
         # Striding and truncation select from the whole list; association is checked on the
         # whole list too, so that a short prefix without ground truth is not an error.
         keep = np.arange(len(rgb_all))[:: self.stride]

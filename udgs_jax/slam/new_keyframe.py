@@ -101,7 +101,27 @@ def _edited(state: SlamState, gmap: G.GaussianMap, slots: np.ndarray, grown: boo
     gopt = state.gauss_opt
     if grown:
         gopt = grow_opt_state(gauss_optimizer(cfg), gopt, gmap.params())
-    return state.replace(gmap=gmap, gauss_opt=G.reset_rows(gopt, gmap.capacity, slots))
+    return state.replace(gmap=gmap, gauss_opt=reset_slots(gopt, gmap.capacity, slots))
+
+
+def reset_slots(tree, capacity: int, slots: np.ndarray):
+    """Zero the rows ``slots`` of the leaves of ``tree`` whose leading dim is ``capacity``.
+
+    Through a [capacity] mask, not a scatter at ``slots``: an eager scatter compiles once
+    per distinct number of indices, i.e. at nearly every keyframe (measured: ~1 s and
+    +12.7 MB of resident memory per new length, so a long run's memory grew without bound;
+    see experiments/results/reliability.md). The values are those of
+    :func:`udgs_jax.gaussians.reset_rows`."""
+    mask = np.zeros((capacity,), bool)
+    mask[np.asarray(slots, np.int64)] = True
+    m = jnp.asarray(mask)
+
+    def f(x):
+        if hasattr(x, "shape") and x.ndim >= 1 and x.shape[0] == capacity:
+            return jnp.where(m.reshape((capacity,) + (1,) * (x.ndim - 1)), jnp.zeros((), x.dtype), x)
+        return x
+
+    return jax.tree.map(f, tree)
 
 
 def densify_at_keyframe(state: SlamState, T_cw: np.ndarray, frame_idx: int, slot: int, cam: Camera,
