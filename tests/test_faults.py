@@ -153,15 +153,24 @@ def test_disk_full_while_writing_outputs(seq_dir, cli_env, tmp_path, monkeypatch
 @pytest.mark.slow
 def test_intrinsics_off_by_two(frames):
     """Focal lengths twice the true ones (a calibration for another resolution whose image
-    size happens to match). Nothing in one image shows it; what the run shows is recorded
-    per frame. (Slow: another camera compiles the steps again.)"""
+    size happens to match). Nothing in the images shows it: the map is built with the same
+    wrong camera and agrees with every frame, so every frame is tracked 'ok'; the fault
+    shows only against ground truth, as a trajectory error a few times the right
+    camera's (measured: see experiments/results/reliability.md). Slow: another camera
+    compiles the steps again."""
     from udgs_jax.geometry import Camera
 
     c = frames[0].camera
     cam2 = Camera(2 * c.fx, 2 * c.fy, c.cx, c.cy, c.width, c.height)
-    res = slam.run([dataclasses.replace(f, camera=cam2) for f in frames], CFG)
-    posed = res.posed
-    err = np.linalg.norm(res.poses_c2w[posed][:, :3, 3] - np.stack([f.pose_c2w for f in frames])[posed][:, :3, 3], axis=1)
-    # every frame is either marked lost or off by less than the motion it made: no silently wild pose
-    assert ((~posed) | np.r_[np.ones(int(posed.sum()), bool)]).all()
-    assert (err < 0.05).all() or (~posed).any(), (res.tracking, err)
+    gt = np.stack([f.pose_c2w for f in frames])[:, :3, 3]
+
+    def err(res):
+        return float(np.sqrt(np.mean(np.sum((res.poses_c2w[:, :3, 3] - gt) ** 2, axis=1))))
+
+    wrong = slam.run([dataclasses.replace(f, camera=cam2) for f in frames], CFG)
+    right = slam.run(frames, CFG)
+    print("INTRINSICS", wrong.tracking, [round(i.get("agreement", 1), 3) for i in wrong.frame_info],
+          "rmse wrong %.4f right %.4f" % (err(wrong), err(right)))
+    assert all(s == "ok" for s in wrong.tracking)  # not detected
+    assert min(i.get("agreement", 1) for i in wrong.frame_info) > CFG.lost_agreement
+    assert err(wrong) > 2 * err(right)  # measured 2.65 cm vs 0.97 cm
