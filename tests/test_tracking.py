@@ -133,6 +133,15 @@ def test_half_resolution_bias_and_coarse_to_fine(room):
     c_c2f, _, info, _ = _track(room, [0.0] * 6, cfg=half.replace(track_gn_fine_iters=2))
     assert c_half > 8e-3, f"half resolution {c_half * 1e3:.2f} mm"
     assert c_c2f < 3e-3 and int(info.iters) <= 8, f"coarse to fine {c_c2f * 1e3:.2f} mm"
+    # ... or the coarse render blurred as the block-averaged frame is (no full-resolution render)
+    c_blp, _, _, _ = _track(room, [0.0] * 6, cfg=half.replace(track_block_low_pass=True))
+    print(f"half {c_half * 1e3:.2f} mm, coarse to fine {c_c2f * 1e3:.2f} mm, matched low-pass {c_blp * 1e3:.2f} mm")
+    assert c_blp < 0.5 * c_half, f"half resolution with the block low-pass {c_blp * 1e3:.2f} mm"
+    for tau0 in (SMALL, LARGE):
+        c_adam, _, _, _ = _track(room, tau0, cfg=half.replace(track_method="adam", track_iters=60, track_min_iters=60))
+        c_adam_blp, _, _, _ = _track(room, tau0, cfg=half.replace(track_method="adam", track_iters=60, track_min_iters=60,
+                                                                 track_block_low_pass=True))
+        print(f"adam half {c_adam * 1e3:.2f} mm, with the block low-pass {c_adam_blp * 1e3:.2f} mm")
 
 
 # ---------------------------------------------------------------------------------------

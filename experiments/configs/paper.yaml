@@ -46,6 +46,8 @@ track_lm_damping: 0.001
 track_huber: 0.5
 # Resolution factor of the tracking renders (1 = full; 0.5 = half width and height; coarse tracking is much cheaper on the CPU).
 track_scale: 1.0
+# With track_scale < 1, render the coarse tracking images with the screen-space low-pass of the full-resolution render block-averaged (projection.block_low_pass: 0.1375 px^2 at half resolution) instead of 3DGS's 0.3 px^2, which blurs every splat more than the block-averaged frame is blurred and biases the pose (experiments/results/tracking_gn.md).
+track_block_low_pass: false
 # Tracking uses the depth term only where rendered opacity exceeds this (MonoGS 0.95).
 track_alpha_depth: 0.95
 # Tracking photometric mask: image gradient above this times its median (MonoGS 1.1).

@@ -50,6 +50,10 @@ DOCS: dict[str, str] = {
     "inside, L1 (the tracking loss) beyond.",
     "track_scale": "Resolution factor of the tracking renders (1 = full; 0.5 = half width and height; "
     "coarse tracking is much cheaper on the CPU).",
+    "track_block_low_pass": "With track_scale < 1, render the coarse tracking images with the screen-space low-pass of "
+    "the full-resolution render block-averaged (projection.block_low_pass: 0.1375 px^2 at half resolution) instead of "
+    "3DGS's 0.3 px^2, which blurs every splat more than the block-averaged frame is blurred and biases the pose "
+    "(experiments/results/tracking_gn.md).",
     "track_alpha_depth": "Tracking uses the depth term only where rendered opacity exceeds this (MonoGS 0.95).",
     "rgb_grad_mult": "Tracking photometric mask: image gradient above this times its median (MonoGS 1.1).",
     "const_velocity": "Start tracking from the constant-velocity prediction (else from the previous pose).",
@@ -150,6 +154,7 @@ class SlamConfig:
     track_lm_damping: float = 1e-3
     track_huber: float = 0.5
     track_scale: float = 0.5
+    track_block_low_pass: bool = False
     track_alpha_depth: float = 0.95
     rgb_grad_mult: float = 1.1
     const_velocity: bool = True

@@ -37,7 +37,7 @@ from udgs_jax.slam.config import SlamConfig
 from udgs_jax.slam.losses import huber_cost, huber_weights, rgb_gradient_mask, tracking_loss, tracking_residuals
 from udgs_jax.slam.state import FrameData, SlamState
 from udgs_jax.splatting import rasterize, render
-from udgs_jax.splatting.projection import project_pose_tangents
+from udgs_jax.splatting.projection import LOW_PASS, block_low_pass, project_pose_tangents
 
 
 class TrackInfo(NamedTuple):
@@ -128,7 +128,7 @@ def orthonormalize(T: jnp.ndarray) -> jnp.ndarray:
 N_GN_PARAMS = 8  # pose tangent (6) + affine exposure (2)
 
 
-def linearize_pose(gs, cam: Camera, T: jnp.ndarray):
+def linearize_pose(gs, cam: Camera, T: jnp.ndarray, low_pass: float = LOW_PASS):
     """The render at ``T`` and its derivatives w.r.t. the left pose tangent at 0.
 
     ``gs``: ``(means, scales, quats, colors, opacities)`` as ``render`` takes them.
@@ -142,7 +142,8 @@ def linearize_pose(gs, cam: Camera, T: jnp.ndarray):
     means, scales, quats, colors, opacities = gs
     dt = jnp.result_type(means, scales, quats, colors, opacities, T)
     means, scales, quats, colors, opacities, T = (jnp.asarray(x, dt) for x in (means, scales, quats, colors, opacities, T))
-    proj, (t_m2, t_con, t_z) = project_pose_tangents(means, scales, quats, opacities, cam, T, jnp.eye(6, dtype=dt))
+    proj, (t_m2, t_con, t_z) = project_pose_tangents(means, scales, quats, opacities, cam, T, jnp.eye(6, dtype=dt),
+                                                     low_pass)
     features = jnp.concatenate([colors, proj.depths[:, None]], axis=-1)
     t_feat = jnp.concatenate([jnp.zeros((6, *colors.shape), dt), t_z[..., None]], axis=-1)
     depths, rects = jax.lax.stop_gradient(proj.depths), proj.rects
@@ -263,11 +264,12 @@ def huber_schedule(n_lin, cfg: SlamConfig):
 
 
 def gn_system(gs, cam: Camera, T: jnp.ndarray, exposure: jnp.ndarray, fr: FrameData, rgb_mask,
-              cfg: SlamConfig, huber_mult=None, k_ref=None) -> GNSystem:
+              cfg: SlamConfig, huber_mult=None, k_ref=None, low_pass: float = LOW_PASS) -> GNSystem:
     """Linearise the tracking problem at ``(T, exposure)``: one render with six pose tangents.
     ``huber_mult``: the Huber threshold in robust standard deviations (``track_huber``);
-    ``k_ref``: thresholds for ``cost_ref`` (default: this point's own)."""
-    images, d_images = linearize_pose(gs, cam, T)
+    ``k_ref``: thresholds for ``cost_ref`` (default: this point's own); ``low_pass``: the
+    render's screen-space low-pass (pixels^2)."""
+    images, d_images = linearize_pose(gs, cam, T, low_pass)
     r, c, J = residual_jacobian(images, d_images, exposure, fr, rgb_mask, cfg)
     k = huber_thresholds(r, c, cfg, huber_mult)
     H, g = normal_equations(r, c, J, k)
@@ -296,7 +298,7 @@ T_MAX = 2.0  # longest trial step along the LM direction, in units of that step
 
 
 def track_gn(gs, cam: Camera, T0: jnp.ndarray, exposure0: jnp.ndarray, fr: FrameData, rgb_mask,
-             cfg: SlamConfig, max_lin: int | None = None):
+             cfg: SlamConfig, max_lin: int | None = None, low_pass: float = LOW_PASS):
     """Levenberg-Marquardt with step-length control from ``(T0, exposure0)``.
 
     Returns ``(T, exposure, loss, n_lin)``: the pose, exposure and tracking loss at the
@@ -319,7 +321,7 @@ def track_gn(gs, cam: Camera, T0: jnp.ndarray, exposure0: jnp.ndarray, fr: Frame
     dt = T0.dtype
     max_lin = cfg.track_gn_iters if max_lin is None else max_lin
     hold = (lambda sys: sys) if cfg.track_gn_exposure else fix_exposure  # noqa: E731
-    sys0 = hold(gn_system(gs, cam, T0, exposure0, fr, rgb_mask, cfg, huber_schedule(0, cfg)))
+    sys0 = hold(gn_system(gs, cam, T0, exposure0, fr, rgb_mask, cfg, huber_schedule(0, cfg), low_pass=low_pass))
 
     def cond(c):
         n_lin, done = c[0], c[-1]
@@ -333,7 +335,8 @@ def track_gn(gs, cam: Camera, T0: jnp.ndarray, exposure0: jnp.ndarray, fr: Frame
         # that projection inside the loop slowed each iteration by ~90 ms on the CPU (measured;
         # track_step orthonormalizes the result)
         T_new, ex_new = retract(t * delta[:6], T), ex + t * delta[6:]
-        new = hold(gn_system(gs, cam, T_new, ex_new, fr, rgb_mask, cfg, huber_schedule(n_lin, cfg), k_ref=sys.k))
+        new = hold(gn_system(gs, cam, T_new, ex_new, fr, rgb_mask, cfg, huber_schedule(n_lin, cfg), k_ref=sys.k,
+                             low_pass=low_pass))
         slope, curv = t * (sys.g @ delta), t * t * (delta @ (sys.H @ delta))  # along t delta
         acc = jnp.isfinite(new.cost_ref) & (new.cost_ref < sys.cost)
         # the cost along t delta: parabola through (0, cost, slope) and (1, new.cost_ref)
@@ -357,12 +360,12 @@ def track_gn(gs, cam: Camera, T0: jnp.ndarray, exposure0: jnp.ndarray, fr: Frame
 
 
 def track_adam(gs, cam: Camera, T_init: jnp.ndarray, exposure0: jnp.ndarray, fr: FrameData, rgb_mask,
-               cfg: SlamConfig):
+               cfg: SlamConfig, low_pass: float = LOW_PASS):
     """Adam on ``(tau, exposure)``; returns ``(T, exposure, loss, iters)``."""
 
     def loss_fn(p):
         T = retract(p["tau"], T_init)
-        out = render(*gs, cam, T)
+        out = render(*gs, cam, T, low_pass=low_pass)
         return tracking_loss(out, fr.rgb, fr.depth, fr.depth_valid, rgb_mask, p["exposure"],
                              cfg.lambda_color, cfg.track_alpha_depth)
 
@@ -417,9 +420,10 @@ def track_step(state: SlamState, frame: FrameData, cam: Camera, cfg: SlamConfig)
 
     f = int(round(1.0 / cfg.track_scale))
     cam_t, fr, rgb_mask = level(f)
+    lp = block_low_pass(f) if cfg.track_block_low_pass else LOW_PASS
 
     if cfg.track_method == "gn" and cfg.track_iters > 0:  # track_iters = 0: no tracking
-        T, exposure, loss, iters = track_gn(gs, cam_t, T_init, state.exposure, fr, rgb_mask, cfg)
+        T, exposure, loss, iters = track_gn(gs, cam_t, T_init, state.exposure, fr, rgb_mask, cfg, low_pass=lp)
         renders = iters
         if f > 1 and cfg.track_gn_fine_iters > 0:
             # coarse to fine: the reduced-resolution objective is biased where the map's
@@ -428,7 +432,7 @@ def track_step(state: SlamState, frame: FrameData, cam: Camera, cfg: SlamConfig)
             T, exposure, loss, it2 = track_gn(gs, cam, T, exposure, *level(1)[1:], cfg, cfg.track_gn_fine_iters)
             iters, renders = iters + it2, renders + it2
     else:
-        T, exposure, loss, iters = track_adam(gs, cam_t, T_init, state.exposure, fr, rgb_mask, cfg)
+        T, exposure, loss, iters = track_adam(gs, cam_t, T_init, state.exposure, fr, rgb_mask, cfg, low_pass=lp)
         renders = iters
 
     T = orthonormalize(T)

@@ -13,7 +13,7 @@ import jax.numpy as jnp
 
 from udgs_jax._pytree import pytree_dataclass
 from udgs_jax.geometry import Camera
-from udgs_jax.splatting.projection import Projected, project
+from udgs_jax.splatting.projection import LOW_PASS, Projected, block_low_pass, project
 from udgs_jax.splatting.rasterize import Raster, rasterize
 from udgs_jax.splatting.reference import rasterize_reference
 
@@ -54,6 +54,7 @@ def render(
     *,
     means2d_offset: Optional[jnp.ndarray] = None,
     rasterizer: Callable[..., Raster] = rasterize,
+    low_pass: float = LOW_PASS,
 ) -> RenderOutput:
     """Render colour, depth and opacity of a set of 3D Gaussians.
 
@@ -70,6 +71,8 @@ def render(
             accumulates (``d loss / d means2d`` in pixels).
         rasterizer: the tile stage; the FFI kernel by default, ``rasterize_reference`` for
             the dense reference.
+        low_pass: screen-space low-pass variance in pixels^2 (static; see
+            :func:`~udgs_jax.splatting.projection.block_low_pass`).
 
     Returns:
         :class:`RenderOutput`. ``color``, ``depth`` and ``alpha`` are differentiable w.r.t.
@@ -82,7 +85,7 @@ def render(
     means, scales, quats, colors, opacities, T_cw = (
         jnp.asarray(a, dt) for a in (means, scales, quats, colors, opacities, T_cw)
     )
-    proj = project(means, scales, quats, opacities, cam, T_cw)
+    proj = project(means, scales, quats, opacities, cam, T_cw, low_pass)
     features = jnp.concatenate([colors, proj.depths[:, None]], axis=-1)
     means2d = proj.means2d if means2d_offset is None else proj.means2d + jnp.asarray(means2d_offset, dt)
     raster = rasterizer(

@@ -31,6 +31,18 @@ NEAR_PLANE = 0.01
 LOW_PASS = 0.3
 
 
+def block_low_pass(f: int, low_pass: float = LOW_PASS) -> float:
+    """The low-pass variance (in reduced pixels^2) of a render that matches the full
+    resolution render block-averaged by ``f``.
+
+    Block averaging convolves each splat with the ``f``-sample box, of variance
+    ``(f^2 - 1) / 12`` full pixels^2, on top of the full-resolution low-pass; in reduced
+    pixels both shrink by ``f^2``: ``(low_pass + (f^2 - 1) / 12) / f^2`` (0.1375 at f = 2
+    where the plain 0.3 would blur each splat by 2.2x the variance the target has).
+    """
+    return (low_pass + (f * f - 1) / 12.0) / (f * f)
+
+
 @pytree_dataclass
 class Projected:
     """Per-Gaussian screen-space quantities.
@@ -64,6 +76,7 @@ def project(
     opacities: jnp.ndarray,
     cam: Camera,
     T_cw: jnp.ndarray,
+    low_pass: float = LOW_PASS,
 ) -> Projected:
     """Project Gaussians into ``cam`` at pose ``T_cw``.
 
@@ -74,6 +87,9 @@ def project(
         opacities: ``[N]`` in ``[0, 1]``; used only to cull non-finite values.
         cam: the (static) camera.
         T_cw: ``[4, 4]`` world-to-camera pose.
+        low_pass: the screen-space low-pass variance (pixels^2) added to every 2D
+            covariance (3DGS's 0.3); a render at a reduced resolution that stands in for a
+            block-averaged image uses :func:`block_low_pass`.
 
     Returns:
         :class:`Projected`; float fields share the inputs' dtype.
@@ -108,9 +124,9 @@ def project(
     M = quat_to_rotmat(safe_quats) * safe_scales[:, None, :]  # [N, 3, 3], M[:, i, k] = Rq_ik s_k
     b0 = jnp.sum(a0[:, :, None] * M, axis=1)  # rows of A M, [N, 3]
     b1 = jnp.sum(a1[:, :, None] * M, axis=1)
-    a = jnp.sum(b0 * b0, axis=-1) + LOW_PASS
+    a = jnp.sum(b0 * b0, axis=-1) + low_pass
     b = jnp.sum(b0 * b1, axis=-1)
-    c = jnp.sum(b1 * b1, axis=-1) + LOW_PASS
+    c = jnp.sum(b1 * b1, axis=-1) + low_pass
     det = a * c - b * b
     ok = in_front & (det > 0)
     safe_det = jnp.where(ok, det, 1.0)
@@ -147,6 +163,7 @@ def project_pose_tangents(
     cam: Camera,
     T_cw: jnp.ndarray,
     tangents: jnp.ndarray,
+    low_pass: float = LOW_PASS,
 ) -> tuple[Projected, tuple[jnp.ndarray, jnp.ndarray, jnp.ndarray]]:
     """:func:`project` and its derivatives w.r.t. a left pose perturbation, written out.
 
@@ -162,7 +179,7 @@ def project_pose_tangents(
     Args: as :func:`project`, plus ``tangents [K, 6]`` directions ``[rho, theta]``.
     Returns: ``(project(...), (d_means2d [K, N, 2], d_conics [K, N, 3], d_depths [K, N]))``.
     """
-    proj = project(means, scales, quats, opacities, cam, T_cw)
+    proj = project(means, scales, quats, opacities, cam, T_cw, low_pass)
     dtype = means.dtype
     tangents = jnp.asarray(tangents, dtype)
     rho, theta = tangents[:, :3], tangents[:, 3:]
@@ -227,9 +244,9 @@ def project_pose_tangents(
     b1 = [sum(a1[i] * Mc[i][k] for i in range(3)) for k in range(3)]
     db0 = [sum(da0[i] * Mc[i][k] for i in range(3)) for k in range(3)]
     db1 = [sum(da1[i] * Mc[i][k] for i in range(3)) for k in range(3)]
-    a = sum(b0[k] * b0[k] for k in range(3)) + LOW_PASS
+    a = sum(b0[k] * b0[k] for k in range(3)) + low_pass
     b = sum(b0[k] * b1[k] for k in range(3))
-    c = sum(b1[k] * b1[k] for k in range(3)) + LOW_PASS
+    c = sum(b1[k] * b1[k] for k in range(3)) + low_pass
     da = 2.0 * sum(b0[k] * db0[k] for k in range(3))
     db = sum(db0[k] * b1[k] + b0[k] * db1[k] for k in range(3))
     dc = 2.0 * sum(b1[k] * db1[k] for k in range(3))
