@@ -282,6 +282,9 @@ def main(argv=None) -> int:
                    help="save the run state to OUT/checkpoint.npz after every N-th frame and the last (0 = never)")
     p.add_argument("--resume", default=None, metavar="DIR",
                    help="continue the run saved in DIR/checkpoint.npz (outputs to DIR unless --out is given)")
+    p.add_argument("--monocular", choices=["auto", "on", "off"], default="auto",
+                   help="the monocular overlay (udgs_jax.slam.config.MONOCULAR) over --config, before --set: "
+                   "auto = on for every depth source but the sensor")
     from udgs_jax.viz import add_viewer_args, viewer_from_args
 
     add_viewer_args(p)
@@ -289,7 +292,7 @@ def main(argv=None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     logging.getLogger("jax").setLevel(logging.WARNING)
 
-    from udgs_jax.slam.config import describe, load_config
+    from udgs_jax.slam.config import MONOCULAR, describe, is_monocular_source, load_config
 
     if args.help_config:
         print(describe())
@@ -308,7 +311,10 @@ def main(argv=None) -> int:
     if args.no_progress:
         overrides["progress"] = False
     try:
-        cfg = load_config(args.config or DEFAULT_CONFIG, overrides)
+        mono = args.monocular == "on" or (args.monocular == "auto" and is_monocular_source(args.depth))
+        cfg = load_config(args.config or DEFAULT_CONFIG, overrides, monocular=mono)
+        if mono:
+            logging.info("monocular overlay (depth %s): %s", args.depth, MONOCULAR)
     except (ValueError, OSError) as e:
         print(f"config error: {e}", file=sys.stderr)
         return 2
@@ -368,7 +374,7 @@ def main(argv=None) -> int:
             "eval_s": time.perf_counter() - t1, "keyframes": len(res.kf_frames), "gaussians": n_ply,
             "tracking": {s: res.tracking.count(s) for s in ("ok", "relocalised", "lost")},
             "diverged_frames": res.diverged, "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
-            "stats": res.stats, "config": cfg.to_dict(),
+            "stats": res.stats, "config": cfg.to_dict(), "monocular": {"on": mono, "overlay": MONOCULAR if mono else {}},
             "resumed_after_frame": start if session is not None else None,
             "command": "python -m experiments.tum " + " ".join(sys.argv[1:] if argv is None else argv),
         })

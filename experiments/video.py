@@ -161,6 +161,7 @@ def main(argv=None, *, depth_fn: Optional[Callable] = None) -> int:
     from udgs_jax.data.tum import DataError
     from udgs_jax.depth import make_depth_source
     from udgs_jax.slam import SlamError, load_config, run
+    from udgs_jax.slam.config import MONOCULAR
 
     overrides = _parse_set(args.set)
     if args.no_filter:
@@ -170,7 +171,8 @@ def main(argv=None, *, depth_fn: Optional[Callable] = None) -> int:
     if args.no_progress:
         overrides["progress"] = False
     try:
-        cfg = load_config(args.config or DEFAULT_CONFIG, overrides)
+        # a video's depth always comes from a network: the monocular overlay applies
+        cfg = load_config(args.config or DEFAULT_CONFIG, overrides, monocular=True)
     except (ValueError, OSError) as e:
         print(f"config error: {e}", file=sys.stderr)
         return 2
@@ -216,7 +218,7 @@ def main(argv=None, *, depth_fn: Optional[Callable] = None) -> int:
         "fps": len(res.timestamps) / wall, "wall_s": wall, "eval_s": time.perf_counter() - t1,
         "keyframes": len(kf), "gaussians": n_ply, "diverged_frames": res.diverged,
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
-        "stats": res.stats, "config": cfg.to_dict(),
+        "stats": res.stats, "config": cfg.to_dict(), "monocular": {"on": True, "overlay": MONOCULAR},
         "command": "python -m experiments.video " + " ".join(sys.argv[1:] if argv is None else argv),
     })
     with open(out / "metrics.json", "w") as f:

@@ -14,8 +14,24 @@ iqr_patch: 32
 min_depth: 0.1
 # Depth values above this (metres) are invalid.
 max_depth: 10.0
-# Align each depth prediction to the map before use (beyond the paper): 'none', 'scale' (robust median ratio) or 'scale_shift' (scale, then least-squares shift on inliers).
+# Align each depth prediction to the map before use (beyond the paper): 'none', 'scale' (robust median ratio) or 'scale_shift' (scale, then the mean offset on inliers).
 align_depth: none
+# Measure the alignment scale against the Gaussians of the first this many keyframes where they cover the view (the map's scale is theirs), else against the whole map (0 = whole map always).
+align_anchor_kfs: 0
+# The frame's log scale moves this fraction of the way from the running scale to its measurement (1 = each frame on its own, the measurement alone; smaller damps a runaway).
+align_gain: 1.0
+# ... by at most this much per frame in log scale (0 = unbounded).
+align_max_step: 0.0
+# Per-pixel confidence of the depth prior weighting the geometric term: 'none', or 'map': agreement with the map's expected depth at the predicted pose where the map is opaque, w = 1 / (1 + (|D_map - D| / (prior_conf_tau D_map))^2).
+prior_conf: none
+# Relative depth disagreement at which a prior pixel's confidence is 0.5.
+prior_conf_tau: 0.1
+# Set the colour/depth weight per frame by the prior's reliability q (mean confidence on opaque map pixels): the depth term weighs (1 - lambda_color) q (needs prior_conf 'map').
+lambda_adapt: false
+# Robust kernel of the geometric term in tracking (Adam) and mapping: 'l1' (the paper), 'huber' or 'cauchy', both with the threshold geo_kernel_scale x the target depth (slope 1 beyond it for Huber; Cauchy's influence falls off beyond it).
+geo_kernel: l1
+# Threshold of geo_kernel as a fraction of the target depth.
+geo_kernel_scale: 0.05
 # Maximum Adam iterations per frame in tracking (0 disables tracking with either method: constant velocity only).
 track_iters: 25
 # Minimum tracking iterations before the early stop may trigger.
@@ -66,6 +82,12 @@ agree_depth: 0.25
 reloc_candidates: 3
 # Weight lambda of the photometric term in Eq. 10 (1 - lambda on depth).
 lambda_color: 0.5
+# Once the next keyframe is mapped, a keyframe's depth target becomes the fused estimate (D + w D_map) / (1 + w), w = kf_fuse_weight x the opacity of the Gaussians other keyframes created (multi-view evidence), on pixels within kf_fuse_gate of each other; else the raw prediction.
+kf_depth_fuse: false
+# Weight of the map's depth relative to the prior's in kf_depth_fuse.
+kf_fuse_weight: 1.0
+# kf_depth_fuse only where the map's and the prior's depths differ by less than this fraction.
+kf_fuse_gate: 0.2
 # New keyframe when covisibility IoU with the last keyframe is below this (and kf_min_dist holds).
 kf_iou: 0.9
 # ... and translation since the last keyframe exceeds this fraction of its median depth.

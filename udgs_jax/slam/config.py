@@ -23,7 +23,22 @@ DOCS: dict[str, str] = {
     "min_depth": "Depth values below this (metres) are invalid.",
     "max_depth": "Depth values above this (metres) are invalid.",
     "align_depth": "Align each depth prediction to the map before use (beyond the paper): "
-    "'none', 'scale' (robust median ratio) or 'scale_shift' (scale, then least-squares shift on inliers).",
+    "'none', 'scale' (robust median ratio) or 'scale_shift' (scale, then the mean offset on inliers).",
+    "align_anchor_kfs": "Measure the alignment scale against the Gaussians of the first this many keyframes "
+    "where they cover the view (the map's scale is theirs), else against the whole map (0 = whole map always).",
+    "align_gain": "The frame's log scale moves this fraction of the way from the running scale to its "
+    "measurement (1 = each frame on its own, the measurement alone; smaller damps a runaway).",
+    "align_max_step": "... by at most this much per frame in log scale (0 = unbounded).",
+    "prior_conf": "Per-pixel confidence of the depth prior weighting the geometric term: 'none', or 'map': "
+    "agreement with the map's expected depth at the predicted pose where the map is opaque, "
+    "w = 1 / (1 + (|D_map - D| / (prior_conf_tau D_map))^2).",
+    "prior_conf_tau": "Relative depth disagreement at which a prior pixel's confidence is 0.5.",
+    "lambda_adapt": "Set the colour/depth weight per frame by the prior's reliability q (mean confidence on "
+    "opaque map pixels): the depth term weighs (1 - lambda_color) q (needs prior_conf 'map').",
+    "geo_kernel": "Robust kernel of the geometric term in tracking (Adam) and mapping: 'l1' (the paper), "
+    "'huber' or 'cauchy', both with the threshold geo_kernel_scale x the target depth (slope 1 beyond it "
+    "for Huber; Cauchy's influence falls off beyond it).",
+    "geo_kernel_scale": "Threshold of geo_kernel as a fraction of the target depth.",
     # -- tracking -----------------------------------------------------------------------
     "track_iters": "Maximum Adam iterations per frame in tracking (0 disables tracking with either method: "
     "constant velocity only).",
@@ -65,6 +80,11 @@ DOCS: dict[str, str] = {
     "reloc_candidates": "A lost frame is tracked again from this many best-agreeing keyframe poses (and the last "
     "good pose); 0 = no relocalisation (lost frames stay lost).",
     "lambda_color": "Weight lambda of the photometric term in Eq. 10 (1 - lambda on depth).",
+    "kf_depth_fuse": "Once the next keyframe is mapped, a keyframe's depth target becomes the fused estimate "
+    "(D + w D_map) / (1 + w), w = kf_fuse_weight x the opacity of the Gaussians other keyframes created "
+    "(multi-view evidence), on pixels within kf_fuse_gate of each other; else the raw prediction.",
+    "kf_fuse_weight": "Weight of the map's depth relative to the prior's in kf_depth_fuse.",
+    "kf_fuse_gate": "kf_depth_fuse only where the map's and the prior's depths differ by less than this fraction.",
     # -- keyframes ----------------------------------------------------------------------
     "kf_iou": "New keyframe when covisibility IoU with the last keyframe is below this (and kf_min_dist holds).",
     "kf_min_dist": "... and translation since the last keyframe exceeds this fraction of its median depth.",
@@ -138,6 +158,14 @@ class SlamConfig:
     min_depth: float = 0.1
     max_depth: float = 10.0
     align_depth: str = "none"
+    align_anchor_kfs: int = 0
+    align_gain: float = 1.0
+    align_max_step: float = 0.0
+    prior_conf: str = "none"
+    prior_conf_tau: float = 0.1
+    lambda_adapt: bool = False
+    geo_kernel: str = "l1"
+    geo_kernel_scale: float = 0.05
 
     track_iters: int = 25
     track_min_iters: int = 5
@@ -164,6 +192,9 @@ class SlamConfig:
     agree_depth: float = 0.25
     reloc_candidates: int = 3
     lambda_color: float = 0.5
+    kf_depth_fuse: bool = False
+    kf_fuse_weight: float = 1.0
+    kf_fuse_gate: float = 0.2
 
     kf_iou: float = 0.9
     kf_min_dist: float = 0.05
@@ -219,6 +250,16 @@ class SlamConfig:
     def __post_init__(self) -> None:
         if self.align_depth not in ("none", "scale", "scale_shift"):
             raise ValueError(f"align_depth must be none, scale or scale_shift, got {self.align_depth!r}")
+        if self.geo_kernel not in ("l1", "huber", "cauchy"):
+            raise ValueError(f"geo_kernel must be l1, huber or cauchy, got {self.geo_kernel!r}")
+        if self.prior_conf not in ("none", "map"):
+            raise ValueError(f"prior_conf must be none or map, got {self.prior_conf!r}")
+        if self.lambda_adapt and self.prior_conf == "none":
+            raise ValueError("lambda_adapt needs prior_conf 'map' (the reliability is the mean confidence)")
+        if not 0 < self.align_gain <= 1 or self.align_max_step < 0 or self.align_anchor_kfs < 0:
+            raise ValueError("align_gain must be in (0, 1], align_max_step and align_anchor_kfs >= 0")
+        if not (self.geo_kernel_scale > 0 and self.prior_conf_tau > 0 and self.kf_fuse_gate > 0 and self.kf_fuse_weight >= 0):
+            raise ValueError("geo_kernel_scale, prior_conf_tau, kf_fuse_gate must be > 0 and kf_fuse_weight >= 0")
         if self.iqr_mode not in ("local", "global"):
             raise ValueError(f"iqr_mode must be local or global, got {self.iqr_mode!r}")
         if self.init_pose not in ("identity", "gt"):
@@ -272,8 +313,32 @@ def config_from_dict(d: Mapping[str, Any], base: Optional[SlamConfig] = None) ->
     return base.replace(**{k: _coerce(k, v) for k, v in d.items()})
 
 
-def load_config(path: Optional[Union[str, Path]] = None, overrides: Optional[Mapping[str, Any]] = None) -> SlamConfig:
-    """Load a YAML config (a flat mapping of keys of :class:`SlamConfig`) plus overrides."""
+#: The monocular overlay: what a run whose depth comes from a network (anything but the
+#: sensor; the simulated ``sim:`` prior too, as it stands in for one) gets on top of its
+#: config file, before the command line's ``--set``. Chosen by experiments.prior_study
+#: (experiments/results/prior_study.md); each setting and why:
+MONOCULAR: dict[str, Any] = {
+    # a network's scale changes from frame to frame (FastDepth: 0.27-0.30 std of log
+    # scale on fr1_xyz / fr3_teddy), so each prediction is scaled onto the map; the
+    # estimate is anchored to the first keyframes' Gaussians and damped and bounded per
+    # frame: the unanchored per-frame median ratio ran away on fr3_teddy (26 cm)
+    "align_depth": "scale",
+    "align_anchor_kfs": 3,
+    "align_gain": 0.3,
+    "align_max_step": 0.02,
+}
+
+
+def is_monocular_source(depth: str) -> bool:
+    """Whether a depth source text (experiments.tum ``--depth``) is a prediction rather than
+    the sensor: the monocular overlay applies (:data:`MONOCULAR`)."""
+    return depth.strip().lower() != "sensor"
+
+
+def load_config(path: Optional[Union[str, Path]] = None, overrides: Optional[Mapping[str, Any]] = None,
+                monocular: bool = False) -> SlamConfig:
+    """Load a YAML config (a flat mapping of keys of :class:`SlamConfig`), then with
+    ``monocular`` the overlay :data:`MONOCULAR`, then the overrides."""
     import yaml
 
     cfg = SlamConfig()
@@ -286,6 +351,8 @@ def load_config(path: Optional[Union[str, Path]] = None, overrides: Optional[Map
             cfg = config_from_dict(data, cfg)
         except ValueError as e:
             raise ValueError(f"{path}: {e}") from None
+    if monocular:
+        cfg = config_from_dict(MONOCULAR, cfg)
     if overrides:
         cfg = config_from_dict(overrides, cfg)
     return cfg

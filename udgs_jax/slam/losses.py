@@ -47,12 +47,34 @@ def _masked_mean(x: jnp.ndarray, m: jnp.ndarray) -> jnp.ndarray:
     return jnp.sum(x * m) / jnp.maximum(jnp.sum(m), 1.0)
 
 
-def tracking_loss(out, rgb, depth, depth_valid, rgb_mask, exposure, lam: float, alpha_depth: float):
+def geo_cost(r: jnp.ndarray, k: jnp.ndarray, kernel: str = "l1") -> jnp.ndarray:
+    """Per-pixel robust cost of a depth residual ``r`` (metres) at threshold ``k``
+    (broadcast against ``r``, metres): ``'l1'`` ``|r|`` (the paper; ``k`` unused);
+    ``'huber'`` ``r^2 / (2k)`` inside ``k``, ``|r| - k / 2`` beyond (slope 1, as L1:
+    least squares on the small, well-modelled errors); ``'cauchy'`` ``k log(1 + (r/k)^2)``
+    (slope 1 at ``|r| = k`` and falling beyond: a gross prior error pulls less the larger it
+    is, which neither L1 nor Huber gives)."""
+    a = jnp.abs(r)
+    if kernel == "l1":
+        return a
+    k = jnp.maximum(k, 1e-6)
+    if kernel == "huber":
+        return jnp.where(a <= k, 0.5 * r * r / k, a - 0.5 * k)
+    if kernel == "cauchy":
+        return k * jnp.log1p((r / k) ** 2)
+    raise ValueError(f"unknown geometric kernel {kernel!r}")
+
+
+def tracking_loss(out, rgb, depth, depth_valid, rgb_mask, exposure, lam: float, alpha_depth: float,
+                  depth_weight=None, kernel: str = "l1", kernel_scale: float = 0.05):
     """Eq. 10 for tracking: ``lam * E_pho + (1 - lam) * E_geo``.
 
     E_pho: L1 of the exposure-corrected render, weighted by rendered opacity, on ``rgb_mask``
-    (gradient and undistortion mask). E_geo: L1 of the expected depth on valid (filtered)
-    depth where opacity > ``alpha_depth``.
+    (gradient and undistortion mask). E_geo: the robust cost (:func:`geo_cost`, threshold
+    ``kernel_scale * depth``; L1 by default) of the expected depth on valid (filtered)
+    depth where opacity > ``alpha_depth``, each pixel weighted by ``depth_weight``
+    ([H, W] in [0, 1], the prior's confidence; None = 1) and normalised by the pixel count,
+    so that an unreliable prior weighs less against the colour term.
     """
     img = apply_exposure(out.color, exposure)
     l1 = jnp.abs(img - rgb).sum(-1) * out.alpha
@@ -60,12 +82,15 @@ def tracking_loss(out, rgb, depth, depth_valid, rgb_mask, exposure, lam: float, 
     a = out.alpha
     dmask = depth_valid & (a > alpha_depth)
     d_exp = out.depth / jnp.maximum(a, 1e-6)
-    e_geo = _masked_mean(jnp.abs(d_exp - depth), dmask)
+    cost = geo_cost(d_exp - depth, kernel_scale * depth, kernel)
+    if depth_weight is not None:
+        cost = cost * depth_weight
+    e_geo = _masked_mean(cost, dmask)
     return lam * e_pho + (1.0 - lam) * e_geo
 
 
 def tracking_residuals(color, depth_render, alpha, rgb, depth, depth_valid, rgb_mask, exposure, lam: float,
-                       alpha_depth: float):
+                       alpha_depth: float, depth_weight=None):
     """The per-pixel residuals of :func:`tracking_loss` and the weights that make it their sum.
 
     Args: the render at the pose (``color [H, W, 3]``, ``depth_render [H, W]`` = D_hat,
@@ -73,7 +98,8 @@ def tracking_residuals(color, depth_render, alpha, rgb, depth, depth_valid, rgb_
     Returns ``(r, c)``, both ``[H, W, 4]`` (3 colour channels, then depth): ``r`` the
     residuals ``alpha (exp(a) C + b - I)`` and ``D_hat / alpha - D``, zero off their masks;
     ``c`` the constant weights with ``sum(c |r|) == tracking_loss`` (``lam / (3 n_pho)`` on
-    ``rgb_mask``, ``(1 - lam) / n_geo`` on valid depth with ``alpha > alpha_depth``, else 0).
+    ``rgb_mask``, ``(1 - lam) / n_geo`` on valid depth with ``alpha > alpha_depth`` times
+    ``depth_weight`` where given, else 0; the GN path's own Huber cost is its robust kernel).
     The masks and the normalisers depend on the primal only (no derivative), so that
     ``jax.jvp`` of this function is the Jacobian a Gauss-Newton step needs.
     """
@@ -86,6 +112,8 @@ def tracking_residuals(color, depth_render, alpha, rgb, depth, depth_valid, rgb_
     n_geo = jnp.maximum(jnp.sum(dmask), 1).astype(r_pho.dtype)
     c_pho = jnp.where(rgb_mask, lam / (3.0 * n_pho), 0.0)
     c_geo = jnp.where(dmask, (1.0 - lam) / n_geo, 0.0)
+    if depth_weight is not None:
+        c_geo = c_geo * depth_weight
     r = jnp.concatenate([r_pho, r_geo[..., None]], -1)
     c = jnp.concatenate([jnp.broadcast_to(c_pho[..., None], r_pho.shape), c_geo[..., None]], -1)
     return r, jax.lax.stop_gradient(c.astype(r.dtype))
@@ -148,9 +176,11 @@ def dssim(img: jnp.ndarray, ref: jnp.ndarray, valid: jnp.ndarray) -> jnp.ndarray
 
 
 def mapping_loss(out, rgb, depth, depth_valid, rgb_valid, exposure, lam: float, alpha_depth: float = 0.0,
-                 coverage: float = 0.0, ssim_weight: float = 0.0):
+                 coverage: float = 0.0, ssim_weight: float = 0.0, kernel: str = "l1", kernel_scale: float = 0.05):
     """Eq. 10 for mapping: colour L1 on valid pixels (mixed with D-SSIM by ``ssim_weight``,
-    as 3DGS), ``|D_hat - alpha D|`` on valid depth."""
+    as 3DGS), the robust cost (:func:`geo_cost`; L1 by default) of ``D_hat - alpha D`` on
+    valid depth, threshold ``kernel_scale * alpha * D``: where the prior is grossly wrong
+    in one keyframe, the other views' colour and depth decide the surface."""
     img = apply_exposure(out.color, exposure)
     e_pho = _masked_mean(jnp.abs(img - rgb).sum(-1), rgb_valid) / 3.0
     if ssim_weight > 0:
@@ -158,7 +188,8 @@ def mapping_loss(out, rgb, depth, depth_valid, rgb_valid, exposure, lam: float, 
     dmask = depth_valid
     if alpha_depth > 0:
         dmask = dmask & (out.alpha > alpha_depth)
-    e_geo = _masked_mean(jnp.abs(out.depth - out.alpha * depth), dmask)
+    k = kernel_scale * jax.lax.stop_gradient(out.alpha) * depth  # a threshold, not a path to the opacity
+    e_geo = _masked_mean(geo_cost(out.depth - out.alpha * depth, k, kernel), dmask)
     if coverage > 0:  # valid depth = an opaque surface: pull alpha toward 1 there
         e_geo = e_geo + coverage * _masked_mean(1.0 - out.alpha, depth_valid)
     return lam * e_pho + (1.0 - lam) * e_geo

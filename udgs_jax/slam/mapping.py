@@ -51,7 +51,49 @@ def map_step(state: SlamState, n_iters, cam: Camera, cfg: SlamConfig) -> tuple[S
     """Run ``n_iters`` mapping iterations; returns ``(state, last loss)``."""
     key, k_win, k_it = jax.random.split(state.key, 3)
     views, pose_mask, in_win = window_sets(state, k_win, cfg.n_random_past)
-    return _iterate(state, n_iters, cam, cfg, key, k_it, views, pose_mask, in_win, cfg.map_latest_view)
+    state, loss = _iterate(state, n_iters, cam, cfg, key, k_it, views, pose_mask, in_win, cfg.map_latest_view)
+    if cfg.kf_depth_fuse:
+        state = fuse_previous_keyframe(state, cam, cfg)
+    return state, loss
+
+
+def fused_depth(out_all, out_other, depth, valid, weight: float, gate: float):
+    """The prior ``depth`` [H, W] fused with the map's expected depth.
+
+    ``out_all``: the render of the whole map at the keyframe; ``out_other``: of the
+    Gaussians that other keyframes created (its ``alpha`` is their opacity here: how much
+    of the map's depth at a pixel rests on other views rather than on this keyframe's own
+    prediction). ``w = weight * alpha_other`` where the map is opaque (> 0.5) and the two
+    depths agree within ``gate`` (relative; beyond it one of them is wrong about an edge or
+    an occlusion, and the prior keeps its pixel); fused ``(D + w D_map) / (1 + w)``.
+    Returns ``(fused [H, W], w [H, W])``.
+    """
+    d_map = out_all.depth / jnp.maximum(out_all.alpha, 1e-6)
+    agree = jnp.abs(d_map - depth) < gate * jnp.maximum(depth, 1e-6)
+    w = jnp.where(valid & (out_all.alpha > 0.5) & agree, weight * jnp.clip(out_other.alpha, 0.0, 1.0), 0.0)
+    return jnp.where(valid, (depth + w * d_map) / (1.0 + w), depth), w
+
+
+def fuse_previous_keyframe(state: SlamState, cam: Camera, cfg: SlamConfig) -> SlamState:
+    """``kf_depth_fuse``: once the keyframe after it has been mapped, keyframe ``latest - 1``
+    gets :func:`fused_depth` as its depth target (once; ``kfs.fused`` marks it). By then
+    the map around it has been fitted to both keyframes and their window, so its depth
+    there is a multi-view estimate, while the raw prediction carries this frame's own
+    shape error into every later mapping iteration."""
+    kfs = state.kfs
+    j = state.latest_kf - 1
+    jj = jnp.maximum(j, 0)
+    todo = (j >= 0) & ~kfs.fused[jj]
+
+    def fuse(kfs):
+        gs = activate(state.gmap)
+        out_all = render(*gs, cam, kfs.poses[jj])
+        other = state.gmap.active & (state.gmap.kf_id != jj)
+        out_other = render(*gs[:4], jnp.where(other, gs[4], jnp.nan), cam, kfs.poses[jj])
+        d, _ = fused_depth(out_all, out_other, kfs.depth[jj], kfs.depth_valid[jj], cfg.kf_fuse_weight, cfg.kf_fuse_gate)
+        return kfs.replace(depth=kfs.depth.at[jj].set(d), fused=kfs.fused.at[jj].set(True))
+
+    return state.replace(kfs=jax.lax.cond(todo, fuse, lambda k: k, kfs))
 
 
 @functools.partial(jax.jit, static_argnames=("cam", "cfg"))
@@ -90,7 +132,8 @@ def _iterate(state, n_iters, cam, cfg, key, k_it, views, pose_mask, in_win, forc
             rgb = kfs.rgb[k].astype(jnp.float32) / 255.0
             total = total + mapping_loss(out, rgb, kfs.depth[k], kfs.depth_valid[k], kfs.rgb_valid[k],
                                          kp["exposure"][k], cfg.lambda_color, cfg.map_alpha_depth,
-                                         cfg.map_coverage_weight, cfg.map_ssim_weight)
+                                         cfg.map_coverage_weight, cfg.map_ssim_weight, cfg.geo_kernel,
+                                         cfg.geo_kernel_scale)
             seen.append(out.visible)
         iso = isotropy_loss(gp["log_scales"], active)
         return total / V + cfg.isotropy_weight * iso, jnp.stack(seen)

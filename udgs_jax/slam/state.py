@@ -6,6 +6,8 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from typing import Optional
+
 from udgs_jax._pytree import pytree_dataclass
 from udgs_jax.gaussians import PARAM_FIELDS, GaussianMap, empty_map
 from udgs_jax.geometry import Camera
@@ -18,19 +20,23 @@ class FrameData:
 
     rgb: float32 [H, W, 3] in [0, 1]; depth: float32 [H, W] metres (aligned/filtered
     separately through ``depth_valid``); depth_valid: bool [H, W] (filter, range and
-    undistortion mask); rgb_valid: bool [H, W] (undistortion mask).
+    undistortion mask); rgb_valid: bool [H, W] (undistortion mask); depth_weight: float32
+    [H, W] per-pixel confidence of the depth in [0, 1] weighting the geometric term, or None
+    (all 1): set inside ``track_step`` (``prior_conf``), or by a source with its own confidence.
     """
 
     rgb: jnp.ndarray
     depth: jnp.ndarray
     depth_valid: jnp.ndarray
     rgb_valid: jnp.ndarray
+    depth_weight: Optional[jnp.ndarray] = None
 
 
 @pytree_dataclass
 class Keyframes:
     """The keyframe buffer (K = capacity). ``poses`` are world-to-camera ``T_cw``; ``rgb`` is
-    uint8 to halve the memory; ``used`` marks filled slots."""
+    uint8 to halve the memory; ``used`` marks filled slots; ``fused`` marks keyframes whose
+    depth target has been replaced by the prior fused with the map (``kf_depth_fuse``)."""
 
     poses: jnp.ndarray  # [K, 4, 4]
     rgb: jnp.ndarray  # [K, H, W, 3] uint8
@@ -40,6 +46,7 @@ class Keyframes:
     exposure: jnp.ndarray  # [K, 2]
     used: jnp.ndarray  # [K] bool
     frame_index: jnp.ndarray  # [K] int32
+    fused: jnp.ndarray  # [K] bool
 
     @property
     def capacity(self) -> int:
@@ -55,7 +62,8 @@ class SlamState:
     newest keyframe; gauss_opt / kf_opt: optax states of the mapping optimiser (Gaussians;
     keyframe pose tangents and exposures); pose: T_cw of the last tracked frame; velocity:
     ``T_k T_{k-1}^-1``; exposure: [2] of the last frame; frame: int32 frames processed;
-    key: PRNG key.
+    key: PRNG key; depth_log_scale: float32 running log scale of the depth alignment
+    (``align_gain`` / ``align_max_step`` smooth it over frames; 0 = the first frame's scale).
     """
 
     gmap: GaussianMap
@@ -69,6 +77,7 @@ class SlamState:
     exposure: jnp.ndarray
     frame: jnp.ndarray
     key: jnp.ndarray
+    depth_log_scale: jnp.ndarray
 
 
 def gauss_optimizer(cfg: SlamConfig) -> optax.GradientTransformation:
@@ -104,6 +113,7 @@ def empty_keyframes(capacity: int, cam: Camera) -> Keyframes:
         exposure=jnp.zeros((K, 2), jnp.float32),
         used=jnp.zeros((K,), bool),
         frame_index=jnp.full((K,), -1, jnp.int32),
+        fused=jnp.zeros((K,), bool),
     )
 
 
@@ -123,6 +133,7 @@ def init_state(cam: Camera, cfg: SlamConfig, pose_cw: np.ndarray | None = None) 
         exposure=jnp.zeros((2,), jnp.float32),
         frame=jnp.asarray(0, jnp.int32),
         key=jax.random.PRNGKey(cfg.seed),
+        depth_log_scale=jnp.asarray(0.0, jnp.float32),
     )
 
 

@@ -64,6 +64,7 @@ class TrackInfo(NamedTuple):
     depth_scale: jnp.ndarray
     depth_shift: jnp.ndarray
     renders: jnp.ndarray = 0
+    reliability: jnp.ndarray = 1.0
 
 
 def block_camera(cam: Camera, f: int) -> Camera:
@@ -86,7 +87,63 @@ def downsample(frame: FrameData, f: int) -> FrameData:
     rv = _blocks(frame.rgb_valid.astype(jnp.float32), f) > 0.999
     dv = _blocks(frame.depth_valid.astype(jnp.float32), f) > 0.999
     d = _blocks(jnp.where(frame.depth_valid, frame.depth, 0.0), f)
-    return FrameData(rgb=_blocks(frame.rgb, f), depth=d, depth_valid=dv, rgb_valid=rv)
+    w = None if frame.depth_weight is None else _blocks(frame.depth_weight, f)
+    return FrameData(rgb=_blocks(frame.rgb, f), depth=d, depth_valid=dv, rgb_valid=rv, depth_weight=w)
+
+
+ANCHOR_MIN_PX = 500  # opaque anchor-map pixels needed to measure the scale against the anchor alone
+
+
+def measure_log_scale(out, depth, valid, alpha_min: float = 0.95):
+    """``(log median(D_map / D), n)`` over the ``n`` pixels with valid depth where the render
+    ``out`` is opaque (> ``alpha_min``): the scale mapping the prediction onto the map."""
+    d_map = out.depth / jnp.maximum(out.alpha, 1e-6)
+    m = valid & (out.alpha > alpha_min) & (depth > 0)
+    ratio = jnp.where(m, d_map / jnp.maximum(depth, 1e-6), jnp.nan)
+    return jnp.log(jnp.nanmedian(ratio)), m.sum()
+
+
+def smooth_log_scale(prev, meas, ok, gain: float, max_step: float):
+    """The running log scale after one measurement: ``prev + gain (meas - prev)``, the step
+    clipped to ``max_step`` (when > 0); ``prev`` where the measurement is not ``ok``.
+
+    A per-frame scale fitted to the map and then fused into it is a random walk (each
+    keyframe's Gaussians carry the last estimate's error into the next one's reference):
+    damping and bounding the step makes the frame-to-frame scale a slowly varying
+    quantity, which a network's scale error over a sequence mostly is."""
+    step = gain * (meas - prev)
+    if max_step > 0:
+        step = jnp.clip(step, -max_step, max_step)
+    return jnp.where(ok, prev + step, prev)
+
+
+def shift_given_scale(out, depth, valid, s, alpha_min: float = 0.95):
+    """Mean offset ``D_map - s D`` over the opaque pixels within 10 % of the scaled depth
+    (0 with fewer than 100): the shift of ``scale_shift`` once the scale is fixed."""
+    d_map = out.depth / jnp.maximum(out.alpha, 1e-6)
+    m = valid & (out.alpha > alpha_min) & (depth > 0)
+    inl = m & (jnp.abs(s * depth - d_map) < 0.1 * d_map)
+    n = inl.sum()
+    sh = jnp.sum(jnp.where(inl, d_map - s * depth, 0.0)) / jnp.maximum(n, 1)
+    return jnp.where(n >= 100, sh, 0.0)
+
+
+def prior_confidence(out, depth, valid, tau: float, alpha_min: float = 0.95):
+    """Per-pixel confidence of the depth prior from its agreement with the map.
+
+    Returns ``(w [H, W], q)``: where the render ``out`` is opaque (the map is confident),
+    ``w = 1 / (1 + (e / tau)^2)`` with ``e = |D_map - D| / D_map`` (a Cauchy weight: 0.5 at a
+    relative disagreement ``tau``); elsewhere 1 (no evidence against the prior; tracking
+    uses the depth term only where the map is opaque anyway). ``q``: the mean of ``w`` over
+    the opaque pixels (1 with fewer than 100), the prior's reliability in this frame.
+    """
+    d_map = out.depth / jnp.maximum(out.alpha, 1e-6)
+    m = valid & (out.alpha > alpha_min) & (depth > 0)
+    e = jnp.abs(d_map - depth) / jnp.maximum(d_map, 1e-6)
+    w = jnp.where(m, 1.0 / (1.0 + (e / tau) ** 2), 1.0)
+    n = m.sum()
+    q = jnp.sum(jnp.where(m, w, 0.0)) / jnp.maximum(n, 1)
+    return w.astype(depth.dtype), jnp.where(n >= 100, q, 1.0)
 
 
 def align_depth(out, depth, valid, mode: str, alpha_min: float = 0.95):
@@ -226,7 +283,7 @@ def residual_jacobian(images, d_images, exposure, fr: FrameData, rgb_mask, cfg: 
 
     def res(col, dep, al, ex):
         return tracking_residuals(col, dep, al, fr.rgb, fr.depth, fr.depth_valid, rgb_mask, ex,
-                                  cfg.lambda_color, cfg.track_alpha_depth)
+                                  cfg.lambda_color, cfg.track_alpha_depth, fr.depth_weight)
 
     z = lambda x: jnp.zeros((2, *x.shape), dt)  # noqa: E731
     t_img = [jnp.concatenate([d, z(p)], 0) for d, p in zip(d_images, images)]
@@ -367,7 +424,8 @@ def track_adam(gs, cam: Camera, T_init: jnp.ndarray, exposure0: jnp.ndarray, fr:
         T = retract(p["tau"], T_init)
         out = render(*gs, cam, T, low_pass=low_pass)
         return tracking_loss(out, fr.rgb, fr.depth, fr.depth_valid, rgb_mask, p["exposure"],
-                             cfg.lambda_color, cfg.track_alpha_depth)
+                             cfg.lambda_color, cfg.track_alpha_depth, fr.depth_weight, cfg.geo_kernel,
+                             cfg.geo_kernel_scale)
 
     lr = {"tau": jnp.array([cfg.track_lr_trans] * 3 + [cfg.track_lr_rot] * 3, jnp.float32),
           "exposure": jnp.full((2,), cfg.track_lr_exposure, jnp.float32)}
@@ -408,11 +466,37 @@ def track_step(state: SlamState, frame: FrameData, cam: Camera, cfg: SlamConfig)
     depth = frame.depth
     s = jnp.asarray(1.0, jnp.float32)
     sh = jnp.asarray(0.0, jnp.float32)
-    if cfg.align_depth != "none":
-        out0 = render(*gs, cam, T_init)
+    log_s = state.depth_log_scale
+    q = jnp.asarray(1.0, jnp.float32)
+    out0 = render(*gs, cam, T_init) if (cfg.align_depth != "none" or cfg.prior_conf != "none") else None
+    plain = cfg.align_gain == 1 and cfg.align_max_step == 0 and cfg.align_anchor_kfs == 0
+    if cfg.align_depth != "none" and plain:  # each frame on its own
         s, sh = align_depth(out0, depth, frame.depth_valid, cfg.align_depth)
+        log_s = jnp.log(s)
+    elif cfg.align_depth != "none":
+        meas, n = measure_log_scale(out0, depth, frame.depth_valid)
+        if cfg.align_anchor_kfs > 0:
+            # the map's scale is the first keyframes': measured against their Gaussians alone
+            # wherever they cover the view, the reference cannot drift with later insertions
+            anchor = g.active & (g.kf_id >= 0) & (g.kf_id < cfg.align_anchor_kfs)
+            out_a = render(*gs[:4], jnp.where(anchor, gs[4], jnp.nan), cam, T_init)
+            meas_a, n_a = measure_log_scale(out_a, depth, frame.depth_valid)
+            use_a = (n_a >= ANCHOR_MIN_PX) & jnp.isfinite(meas_a)
+            meas, n = jnp.where(use_a, meas_a, meas), jnp.where(use_a, n_a, n)
+        ok = (n >= 100) & jnp.isfinite(meas)
+        log_s = smooth_log_scale(state.depth_log_scale, meas, ok, cfg.align_gain, cfg.align_max_step)
+        s = jnp.exp(log_s)
+        if cfg.align_depth == "scale_shift":
+            sh = shift_given_scale(out0, depth, frame.depth_valid, s)
+    if cfg.align_depth != "none":
         depth = jnp.where(frame.depth_valid, s * depth + sh, 0.0)
-    frame = frame.replace(depth=depth)
+    w = frame.depth_weight
+    if cfg.prior_conf == "map":
+        wc, q = prior_confidence(out0, depth, frame.depth_valid, cfg.prior_conf_tau)
+        if cfg.lambda_adapt:  # the depth term weighs (1 - lambda) q against the colour term
+            wc = wc * q
+        w = wc if w is None else w * wc
+    frame = frame.replace(depth=depth, depth_weight=w)
 
     def level(f: int):
         fr = downsample(frame, f)
@@ -445,8 +529,9 @@ def track_step(state: SlamState, frame: FrameData, cam: Camera, cfg: SlamConfig)
         velocity=orthonormalize(T @ pose_inverse(orthonormalize(T_prev))),
         exposure=exposure,
         frame=state.frame + 1,
+        depth_log_scale=jnp.asarray(log_s, jnp.float32),
     )
-    info = TrackInfo(T, loss, iters, ok, visible, out.alpha, out.depth, out.color, depth, s, sh, renders)
+    info = TrackInfo(T, loss, iters, ok, visible, out.alpha, out.depth, out.color, depth, s, sh, renders, q)
     return new_state, info
 
 

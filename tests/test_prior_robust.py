@@ -1,0 +1,166 @@
+"""Robustness to a wrong depth prior (issue 10): confidence, robust kernels, anchored scale
+alignment, keyframe depth fusion, the monocular overlay. Small synthetic inputs."""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from udgs_jax.slam import SlamConfig, run
+from udgs_jax.slam.config import MONOCULAR, config_from_dict, is_monocular_source, load_config
+from udgs_jax.slam.losses import geo_cost, tracking_loss, tracking_residuals
+from udgs_jax.slam.mapping import fused_depth
+from udgs_jax.slam.tracking import measure_log_scale, prior_confidence, smooth_log_scale
+
+sys.path.insert(0, str(Path(__file__).parent))
+from test_slam import FAST, _ate, synthetic_frames  # noqa: E402
+
+
+class Out(NamedTuple):  # the fields of a RenderOutput the functions read
+    color: jnp.ndarray
+    depth: jnp.ndarray
+    alpha: jnp.ndarray
+
+
+def _out(d_map, alpha):
+    return Out(jnp.zeros((*d_map.shape, 3)), jnp.asarray(d_map * alpha, jnp.float32), jnp.asarray(alpha, jnp.float32))
+
+
+def test_geo_cost_kernels():
+    r = jnp.linspace(-1.0, 1.0, 201)
+    k = jnp.asarray(0.1)
+    np.testing.assert_allclose(geo_cost(r, k, "l1"), jnp.abs(r))
+    h = geo_cost(r, k, "huber")
+    inside = jnp.abs(r) <= k
+    np.testing.assert_allclose(h[inside], (0.5 * r * r / k)[inside], rtol=1e-6)
+    np.testing.assert_allclose(h[~inside], (jnp.abs(r) - 0.05)[~inside], rtol=1e-6)
+    g = jax.vmap(jax.grad(lambda x, kind: geo_cost(x, k, kind), argnums=0), in_axes=(0, None))
+    gc, gh = g(r, "cauchy"), g(r, "huber")
+    # Huber: slope bounded by 1 (L1's); Cauchy: slope 1 at k, and a gross error pulls less than a small one
+    assert float(jnp.max(jnp.abs(gh))) <= 1.0 + 1e-6
+    assert abs(float(jax.grad(lambda x: geo_cost(x, k, "cauchy"))(0.1)) - 1.0) < 1e-5
+    assert float(jax.grad(lambda x: geo_cost(x, k, "cauchy"))(1.0)) < 0.25
+    assert float(jnp.max(jnp.abs(gc))) <= 1.0 + 1e-5
+    with pytest.raises(ValueError, match="kernel"):
+        geo_cost(r, k, "tukey")
+
+
+def test_prior_confidence_from_map_agreement():
+    H, W = 20, 30
+    d_map = np.full((H, W), 2.0, np.float32)
+    alpha = np.ones((H, W), np.float32)
+    alpha[:, 25:] = 0.2  # map not confident here: no evidence against the prior
+    prior = d_map.copy()
+    prior[:, 10:20] = 2.6  # 30 % off where the map is opaque
+    prior[:, 25:] = 5.0
+    valid = jnp.ones((H, W), bool)
+    w, q = prior_confidence(_out(d_map, alpha), jnp.asarray(prior), valid, tau=0.1)
+    w = np.asarray(w)
+    np.testing.assert_allclose(w[:, :10], 1.0, atol=1e-6)
+    np.testing.assert_allclose(w[:, 10:20], 1.0 / (1.0 + 3.0 ** 2), rtol=1e-4)
+    np.testing.assert_allclose(w[:, 25:], 1.0)
+    assert abs(float(q) - (15 * 1.0 + 10 * 0.1) / 25) < 1e-4
+    # too few opaque pixels: reliability 1 (unknown, not zero)
+    _, q0 = prior_confidence(_out(d_map, np.zeros((H, W), np.float32)), jnp.asarray(prior), valid, tau=0.1)
+    assert float(q0) == 1.0
+
+
+def test_depth_weight_scales_the_geometric_term():
+    H, W = 12, 16
+    rng = np.random.default_rng(0)
+    out = Out(jnp.asarray(rng.uniform(0, 1, (H, W, 3)), jnp.float32), jnp.full((H, W), 2.0), jnp.ones((H, W)))
+    rgb = jnp.asarray(rng.uniform(0, 1, (H, W, 3)), jnp.float32)
+    depth = jnp.full((H, W), 2.2)
+    v = jnp.ones((H, W), bool)
+    ex = jnp.zeros(2)
+    full = tracking_loss(out, rgb, depth, v, v, ex, 0.5, 0.5)
+    none = tracking_loss(out, rgb, depth, v, v, ex, 0.5, 0.5, depth_weight=jnp.zeros((H, W)))
+    half = tracking_loss(out, rgb, depth, v, v, ex, 0.5, 0.5, depth_weight=jnp.full((H, W), 0.5))
+    assert abs(float(full - none) - 0.5 * 0.2) < 1e-5  # (1 - lam) * |2.0 - 2.2|
+    assert abs(float(half) - 0.5 * float(full + none)) < 1e-5
+    # the GN residual weights carry the same weighting, and sum(c |r|) is the loss
+    r, c = tracking_residuals(out.color, out.depth, out.alpha, rgb, depth, v, v, ex, 0.5, 0.5, jnp.full((H, W), 0.5))
+    assert abs(float(jnp.sum(c * jnp.abs(r))) - float(half)) < 1e-5
+
+
+def test_smooth_log_scale_cannot_run_away():
+    rng = np.random.default_rng(1)
+    prev = jnp.asarray(0.0)
+    path = []
+    for t in range(200):
+        meas = jnp.asarray(0.3 * rng.standard_normal())  # a jittery network scale around the map's
+        prev = smooth_log_scale(prev, meas, jnp.asarray(True), 0.3, 0.02)
+        path.append(float(prev))
+    path = np.asarray(path)
+    assert np.max(np.abs(np.diff(path, prepend=0.0))) <= 0.02 + 1e-7
+    assert np.max(np.abs(path)) < 0.15  # the unsmoothed measurement reaches 0.9
+    # no measurement (map not visible): the running scale holds
+    assert float(smooth_log_scale(jnp.asarray(0.1), jnp.asarray(jnp.nan), jnp.asarray(False), 0.3, 0.02)) == pytest.approx(0.1)
+    # gain 1, unbounded: the measurement itself
+    assert float(smooth_log_scale(jnp.asarray(0.1), jnp.asarray(0.5), jnp.asarray(True), 1.0, 0.0)) == pytest.approx(0.5)
+
+
+def test_measure_log_scale():
+    d_map = np.full((20, 20), 3.0, np.float32)
+    m, n = measure_log_scale(_out(d_map, np.ones((20, 20), np.float32)), jnp.full((20, 20), 2.0), jnp.ones((20, 20), bool))
+    assert float(m) == pytest.approx(np.log(1.5), abs=1e-5) and int(n) == 400
+
+
+def test_fused_depth_weights_other_views():
+    H, W = 10, 20
+    truth = np.full((H, W), 2.0, np.float32)
+    prior = truth * 1.1
+    prior[:, 15:] = 3.0  # disagrees beyond the gate: the prior keeps its pixels
+    a_other = np.zeros((H, W), np.float32)
+    a_other[:, :10] = 1.0  # left half: the map there comes from other keyframes
+    out_all = _out(truth, np.ones((H, W), np.float32))
+    out_other = Out(None, None, jnp.asarray(a_other))
+    valid = jnp.ones((H, W), bool)
+    d, w = fused_depth(out_all, out_other, jnp.asarray(prior), valid, 1.0, 0.2)
+    d = np.asarray(d)
+    np.testing.assert_allclose(d[:, :10], 2.1, rtol=1e-5)  # halfway: equal weights
+    np.testing.assert_allclose(d[:, 10:15], 2.2, rtol=1e-5)  # only its own Gaussians: no new evidence
+    np.testing.assert_allclose(d[:, 15:], 3.0)
+    d3, _ = fused_depth(out_all, out_other, jnp.asarray(prior), valid, 3.0, 0.2)
+    np.testing.assert_allclose(np.asarray(d3)[:, :10], (2.2 + 3 * 2.0) / 4, rtol=1e-5)
+
+
+def test_monocular_overlay():
+    assert is_monocular_source("fastdepth") and is_monocular_source("sim:absrel=0.08") and is_monocular_source("unidepth:x.onnx")
+    assert not is_monocular_source("sensor")
+    cfg = load_config(None, {"align_gain": 1.0}, monocular=True)
+    for k, v in MONOCULAR.items():
+        if k != "align_gain":
+            assert getattr(cfg, k) == v, k
+    assert cfg.align_gain == 1.0  # --set wins over the overlay
+    assert load_config(None) == SlamConfig()
+    config_from_dict(MONOCULAR)  # every overlay key is a config key with a valid value
+    with pytest.raises(ValueError, match="lambda_adapt"):
+        SlamConfig(lambda_adapt=True)
+
+
+@pytest.fixture(scope="module")
+def frames():
+    return synthetic_frames(8)
+
+
+def test_anchored_alignment_absorbs_a_jittering_prior_scale(frames):
+    """Synthetic run whose prior's scale jumps by +-12 % from frame to frame: tracked on the raw
+    prior the trajectory is off; with the anchored, smoothed alignment (the monocular
+    setting) and the robust features it stays close, and the keyframe fusion runs."""
+    factor = {f.index: (1.0 if f.index == 0 else (1.12 if f.index % 2 else 0.88)) for f in frames}
+    depth_fn = lambda fr: fr.depth * factor[fr.index]  # noqa: E731
+    base = SlamConfig(**FAST)
+    raw = run(frames, base, depth_fn)
+    robust = base.replace(align_depth="scale", align_anchor_kfs=2, align_gain=1.0, align_max_step=0.2,
+                          prior_conf="map", geo_kernel="cauchy", kf_depth_fuse=True)
+    res = run(frames, robust, depth_fn)
+    assert not res.diverged
+    assert _ate(res, frames) < 0.5 * _ate(raw, frames), (_ate(res, frames), _ate(raw, frames))
+    assert _ate(res, frames) < 0.01
+    assert bool(np.asarray(res.state.kfs.fused).sum() >= 1)
