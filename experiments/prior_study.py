@@ -47,7 +47,9 @@ FEATURES: dict[str, dict] = {
     "robust": {"geo_kernel": "cauchy"},
     "huber": {"geo_kernel": "huber"},
     "fuse": {"kf_depth_fuse": True},
-    "insert": {"insert_depth_err": 0.25},
+    "insert": {"insert_depth_err": 0.25},  # seed new Gaussians only where the prior disagrees with the map by > 25 %
+    "colour": {"lambda_color": 0.8},  # tracking and mapping lean on colour
+    "follow": {"align_gain": 1.0, "align_max_step": 0.1},  # the anchored scale follows each frame more
     "mono": {},  # the monocular overlay (udgs_jax.slam.config.MONOCULAR), as --depth NETWORK gets it
 }
 
