@@ -83,6 +83,20 @@ def feature_overrides(name: str) -> tuple[dict, bool]:
     return out, mono
 
 
+def default_kind(config: Optional[dict], level: str) -> str:
+    """'default' when a run's config is what experiments.tum gives its depth source without
+    flags (the monocular overlay for a prediction), '' otherwise (the run's own flags aside:
+    ``progress``)."""
+    from udgs_jax.slam.config import is_monocular_source, load_config
+
+    if not config:
+        return ""
+    want = load_config(REPO / "experiments" / "configs" / "default.yaml",
+                       monocular=is_monocular_source(level_depth(level))).to_dict()
+    same = all(config.get(k) == v for k, v in want.items() if k != "progress")
+    return "default" if same else ""
+
+
 def _safe(text: str) -> str:
     return "".join(c if c.isalnum() or c in "-_." else "_" for c in text)
 
@@ -153,9 +167,11 @@ def write_results(rows: list[dict], path: Path, command: str) -> None:
     path.with_suffix(".json").write_text(json.dumps({"command": command, "commit": commit, "rows": rows}, indent=1))
     lines = [f"Command: `{command}`  ", f"Commit: {commit}; 2-core CPU shared with other jobs (timings unreliable).  ",
              "Levels marked (simulated) are the simulated prior (sensor depth degraded, "
-             "udgs_jax/depth/simulate.py), never a network's result.", "",
+             "udgs_jax/depth/simulate.py), never a network's result. **(default)**: the run's configuration is "
+             "what `python -m experiments.tum --depth LEVEL` gives without flags (the monocular overlay for a "
+             "prediction).", "",
              "| sequence | frames | prior | AbsRel | AbsRel aligned | scale spread | features | ATE Sim(3) cm | "
-             "ATE SE(3) cm | posed | diverged | Gaussians | keyframes | PSNR | FPS |",
+             "ATE SE(3) cm | GT pairs | diverged | Gaussians | keyframes | PSNR | FPS |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         m, pe = r["metrics"], r["prior"]
@@ -166,7 +182,8 @@ def write_results(rows: list[dict], path: Path, command: str) -> None:
         div = m.get("diverged_frames") or []
         lines.append(
             f"| {r['seq']} | {m.get('frames')} | {level_label(r['level'])} | {_fmt(pe.get('absrel'), '{:.3f}')} | "
-            f"{_fmt(pe.get('absrel_aligned'), '{:.3f}')} | {_fmt(pe.get('scale_spread'), '{:.3f}')} | {r['feature']} | "
+            f"{_fmt(pe.get('absrel_aligned'), '{:.3f}')} | {_fmt(pe.get('scale_spread'), '{:.3f}')} | {r['feature']}"
+            f"{' **(default)**' if r.get('default') else ''} | "
             f"{_fmt(m.get('ate_sim3_all_cm'))} | {_fmt(m.get('ate_se3_all_cm'))} | {m.get('ate_sim3_all_pairs')} | "
             f"{len(div)} | {m.get('gaussians')} | {m.get('keyframes')} | {_fmt(m.get('psnr'))} | {_fmt(m.get('fps'))} |")
     path.write_text("\n".join(lines) + "\n")
@@ -259,7 +276,7 @@ def main(argv=None) -> int:
                     m = run_one(a, out, args.force)
                 rows.append({"seq": seq, "frames": n, "level": level, "simulated": is_simulated(level),
                              "feature": feat, "prior": pe, "metrics": {k: v for k, v in m.items() if k != "config"},
-                             "monocular": m.get("monocular")})
+                             "monocular": m.get("monocular"), "default": default_kind(m.get("config"), level)})
                 write_results(rows, Path(args.results), command)
     print(f"results in {args.results}")
     return 0

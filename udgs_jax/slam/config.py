@@ -318,14 +318,30 @@ def config_from_dict(d: Mapping[str, Any], base: Optional[SlamConfig] = None) ->
 #: config file, before the command line's ``--set``. Chosen by experiments.prior_study
 #: (experiments/results/prior_study.md); each setting and why:
 MONOCULAR: dict[str, Any] = {
-    # a network's scale changes from frame to frame (FastDepth: 0.27-0.30 std of log
-    # scale on fr1_xyz / fr3_teddy), so each prediction is scaled onto the map; the
-    # estimate is anchored to the first keyframes' Gaussians and damped and bounded per
-    # frame: the unanchored per-frame median ratio ran away on fr3_teddy (26 cm)
+    # All measured together against the default configuration with FastDepth at 320x240
+    # (fr1_xyz 37 frames: 7.15 -> 0.66 cm ATE Sim(3) without lambda_color, Gaussians 62k -> 23k;
+    # fr3_teddy 60 frames: 5.38 -> 4.02 cm with it, PSNR 19.6 -> 25.2 dB).
+    # A network's scale changes from frame to frame (FastDepth: std of log scale 0.27 / 0.30
+    # on fr1_xyz / fr3_teddy), so each prediction is scaled onto the map; the estimate is
+    # anchored to the first keyframes' Gaussians, damped and bounded per frame: the
+    # unanchored per-frame median ratio ran away on fr3_teddy (26 cm, slam_grid.md).
     "align_depth": "scale",
     "align_anchor_kfs": 3,
     "align_gain": 0.3,
     "align_max_step": 0.02,
+    # a prior pixel that disagrees with an opaque map weighs less, and a frame whose prior
+    # disagrees overall moves weight to the colour term
+    "prior_conf": "map",
+    "lambda_adapt": True,
+    # gross prior errors (FastDepth's aligned AbsRel 0.3-0.8) must not pull the pose or the map
+    "geo_kernel": "cauchy",
+    # a keyframe's depth target becomes the prior fused with the multi-view map
+    "kf_depth_fuse": True,
+    # seed new Gaussians only where the prior disagrees with the map by > 25 % (at 10 % the
+    # map grew to 2.5-4x the sensor run's: every frame's shape error looked like new surface)
+    "insert_depth_err": 0.25,
+    # colour carries more of Eq. 10 (measured on fr3_teddy 60 frames: 5.53 -> 4.02 cm)
+    "lambda_color": 0.8,
 }
 
 
