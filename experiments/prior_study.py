@@ -86,14 +86,15 @@ def feature_overrides(name: str) -> tuple[dict, bool]:
 def default_kind(config: Optional[dict], level: str) -> str:
     """'default' when a run's config is what experiments.tum gives its depth source without
     flags (the monocular overlay for a prediction), '' otherwise (the run's own flags aside:
-    ``progress``)."""
+    ``progress``; keys newer than the run are not compared)."""
     from udgs_jax.slam.config import is_monocular_source, load_config
 
     if not config:
         return ""
     want = load_config(REPO / "experiments" / "configs" / "default.yaml",
                        monocular=is_monocular_source(level_depth(level))).to_dict()
-    same = all(config.get(k) == v for k, v in want.items() if k != "progress")
+    # keys added after a run (absent from its config) are not compared
+    same = all(config[k] == v for k, v in want.items() if k in config and k != "progress")
     return "default" if same else ""
 
 
