@@ -31,7 +31,7 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from experiments.tum import DEFAULT_CONFIG, REPO, _parse_set, evaluate
+from experiments.tum import DEFAULT_CONFIG, REPO, _parse_set, evaluate, write_json, write_outputs
 
 log = logging.getLogger("experiments.video")
 
@@ -156,8 +156,6 @@ def main(argv=None, *, depth_fn: Optional[Callable] = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     logging.getLogger("jax").setLevel(logging.WARNING)
 
-    from udgs_jax import gaussians as G
-    from udgs_jax.data.trajectory import Trajectory, write_tum_trajectory
     from udgs_jax.data.tum import DataError
     from udgs_jax.depth import make_depth_source
     from udgs_jax.slam import SlamError, load_config, run
@@ -205,10 +203,9 @@ def main(argv=None, *, depth_fn: Optional[Callable] = None) -> int:
     if viewer:
         viewer.finish(res)
 
-    write_tum_trajectory(out / "trajectory.txt", Trajectory(res.timestamps, res.poses_c2w))
+    # trajectory.txt has the posed frames only (lost ones are in tracking.txt), all atomically
+    n_ply = write_outputs(res, out)
     kf = res.kf_frames
-    write_tum_trajectory(out / "keyframes.txt", Trajectory(res.timestamps[kf], res.poses_c2w[kf]))
-    n_ply = G.save_ply(out / "map.ply", res.gmap)
     t1 = time.perf_counter()
     metrics = evaluate(res, seq, out)  # no ground truth: rendering metrics only
     metrics.update({
@@ -217,12 +214,12 @@ def main(argv=None, *, depth_fn: Optional[Callable] = None) -> int:
         "depth": "depth_fn (Python caller)" if source is None else args.depth, "filter": cfg.depth_filter,
         "fps": len(res.timestamps) / wall, "wall_s": wall, "eval_s": time.perf_counter() - t1,
         "keyframes": len(kf), "gaussians": n_ply, "diverged_frames": res.diverged,
+        "frames_posed": int(res.posed.sum()), "frames_lost": int((~res.posed).sum()),
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
         "stats": res.stats, "config": cfg.to_dict(), "monocular": {"on": True, "overlay": MONOCULAR},
         "command": "python -m experiments.video " + " ".join(sys.argv[1:] if argv is None else argv),
     })
-    with open(out / "metrics.json", "w") as f:
-        json.dump(metrics, f, indent=1, default=float)
+    write_json(out / "metrics.json", metrics)
     keys = ["psnr", "ssim", "lpips", "psnr_kf", "ssim_kf", "lpips_kf", "fps", "keyframes", "gaussians"]
     print(json.dumps({k: metrics.get(k) for k in keys}, default=float))
     if intr.guess:

@@ -155,7 +155,9 @@ class RerunLogger:
         n = len(result.timestamps)
         t_end = float(result.timestamps[-1]) if n else 0.0
         self._time(max(self._last_index, n - 1) + 1, t_end)
+        posed = getattr(result, "posed", None)  # frames whose tracking was lost have no pose
         pos = np.asarray(result.poses_c2w, np.float64)[:, :3, 3]
+        pos = pos[posed] if posed is not None else pos
         self.rec.log("world/trajectory/final", self.rr.LineStrips3D([pos], colors=[[40, 90, 230]]))
         self._log_map(result.gmap)
         self.close()
