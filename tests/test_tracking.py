@@ -142,6 +142,7 @@ def test_half_resolution_bias_and_coarse_to_fine(room):
         c_adam_blp, _, _, _ = _track(room, tau0, cfg=half.replace(track_method="adam", track_iters=60, track_min_iters=60,
                                                                  track_block_low_pass=True))
         print(f"adam half {c_adam * 1e3:.2f} mm, with the block low-pass {c_adam_blp * 1e3:.2f} mm")
+        assert c_adam_blp < 0.7 * c_adam, f"Adam: block low-pass {c_adam_blp * 1e3:.2f} mm vs {c_adam * 1e3:.2f} mm"
 
 
 # ---------------------------------------------------------------------------------------
