@@ -69,6 +69,29 @@ def covariance3d(scales: jnp.ndarray, quats: jnp.ndarray) -> jnp.ndarray:
     return M @ jnp.swapaxes(M, -1, -2)
 
 
+def _camera_points(means, scales, quats, opacities, T_cw):
+    """Camera-frame centres and the culling both projections share.
+
+    Returns ``(pc [N, 3], in_front [N] bool, safe_pc, safe_scales, safe_quats)``: culled
+    Gaussians (non-finite, or not in front of the near plane) are replaced by a harmless
+    point, scale and rotation, so that neither the values nor the gradients of the live
+    ones are polluted by inf/NaN through ``jnp.where``.
+    """
+    dtype = means.dtype
+    pc = means @ T_cw[:3, :3].T + T_cw[:3, 3]
+    finite = (
+        jnp.all(jnp.isfinite(pc), axis=-1)
+        & jnp.all(jnp.isfinite(scales), axis=-1)
+        & jnp.all(jnp.isfinite(quats), axis=-1)
+        & jnp.isfinite(opacities)
+    )
+    in_front = finite & (pc[:, 2] > NEAR_PLANE)
+    safe_pc = jnp.where(in_front[:, None], pc, jnp.array([0.0, 0.0, 1.0], dtype))
+    safe_scales = jnp.where(in_front[:, None], scales, jnp.ones_like(scales))
+    safe_quats = jnp.where(in_front[:, None], quats, jnp.array([1.0, 0.0, 0.0, 0.0], dtype))
+    return pc, in_front, safe_pc, safe_scales, safe_quats
+
+
 def project(
     means: jnp.ndarray,
     scales: jnp.ndarray,
@@ -95,21 +118,9 @@ def project(
         :class:`Projected`; float fields share the inputs' dtype.
     """
     dtype = means.dtype
-    R, t = T_cw[:3, :3], T_cw[:3, 3]
-    pc = means @ R.T + t
-    finite = (
-        jnp.all(jnp.isfinite(pc), axis=-1)
-        & jnp.all(jnp.isfinite(scales), axis=-1)
-        & jnp.all(jnp.isfinite(quats), axis=-1)
-        & jnp.isfinite(opacities)
-    )
+    R = T_cw[:3, :3]
+    pc, in_front, safe_pc, safe_scales, safe_quats = _camera_points(means, scales, quats, opacities, T_cw)
     z_raw = pc[:, 2]
-    in_front = finite & (z_raw > NEAR_PLANE)
-    # Culled Gaussians are evaluated at a harmless point so that neither the values nor
-    # the gradients of the live ones are polluted by inf/NaN through jnp.where.
-    safe_pc = jnp.where(in_front[:, None], pc, jnp.array([0.0, 0.0, 1.0], dtype))
-    safe_scales = jnp.where(in_front[:, None], scales, jnp.ones_like(scales))
-    safe_quats = jnp.where(in_front[:, None], quats, jnp.array([1.0, 0.0, 0.0, 0.0], dtype))
     x, y, z = safe_pc[:, 0], safe_pc[:, 1], safe_pc[:, 2]
     inv_z = 1.0 / z
 
@@ -183,19 +194,9 @@ def project_pose_tangents(
     dtype = means.dtype
     tangents = jnp.asarray(tangents, dtype)
     rho, theta = tangents[:, :3], tangents[:, 3:]
-    R, t = T_cw[:3, :3], T_cw[:3, 3]
+    R = T_cw[:3, :3]
     # The primal intermediates, recomputed exactly as project() does (XLA shares them).
-    pc = means @ R.T + t
-    finite = (
-        jnp.all(jnp.isfinite(pc), axis=-1)
-        & jnp.all(jnp.isfinite(scales), axis=-1)
-        & jnp.all(jnp.isfinite(quats), axis=-1)
-        & jnp.isfinite(opacities)
-    )
-    in_front = finite & (pc[:, 2] > NEAR_PLANE)
-    safe_pc = jnp.where(in_front[:, None], pc, jnp.array([0.0, 0.0, 1.0], dtype))
-    safe_scales = jnp.where(in_front[:, None], scales, jnp.ones_like(scales))
-    safe_quats = jnp.where(in_front[:, None], quats, jnp.array([1.0, 0.0, 0.0, 0.0], dtype))
+    _, in_front, safe_pc, safe_scales, safe_quats = _camera_points(means, scales, quats, opacities, T_cw)
     x, y, z = safe_pc[:, 0], safe_pc[:, 1], safe_pc[:, 2]
     inv_z = 1.0 / z
     tan_x, tan_y = cam.tan_half_fov
