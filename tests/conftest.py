@@ -28,3 +28,29 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if "slow" in item.keywords:
             item.add_marker(skip)
+
+
+# The 6-frame synthetic TUM-layout sequence (tests/synthetic_tum.py) and its uninterrupted
+# run: test_stream.py and test_checkpoint.py compare against the same reference, so it is
+# rendered and run once per session.
+@pytest.fixture(scope="session")
+def synthetic6_dir(tmp_path_factory):
+    from synthetic_tum import render_frames, write_sequence
+
+    return write_sequence(tmp_path_factory.mktemp("synthetic6"), render_frames(6))
+
+
+@pytest.fixture(scope="session")
+def synthetic6_frames(synthetic6_dir):
+    from synthetic_tum import open_synthetic
+
+    s = open_synthetic(synthetic6_dir)
+    return [s[i] for i in range(len(s))]
+
+
+@pytest.fixture(scope="session")
+def synthetic6_reference(synthetic6_frames):
+    from synthetic_tum import CFG
+    from udgs_jax import slam
+
+    return slam.run(synthetic6_frames, CFG)

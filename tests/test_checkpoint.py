@@ -17,7 +17,7 @@ import jax
 import numpy as np
 import pytest
 
-from synthetic_tum import CFG, SCALE, open_synthetic, render_frames, write_sequence
+from synthetic_tum import CFG, SCALE
 from test_stream import assert_same_run
 from udgs_jax import slam
 from udgs_jax.slam.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
@@ -27,20 +27,20 @@ REPO = Path(__file__).resolve().parents[1]
 N = 6
 
 
-@pytest.fixture(scope="module")
-def seq_dir(tmp_path_factory):
-    return write_sequence(tmp_path_factory.mktemp("ckpt"), render_frames(N))
+# the session's 6-frame synthetic sequence and its reference run (tests/conftest.py)
+@pytest.fixture
+def seq_dir(synthetic6_dir):
+    return synthetic6_dir
 
 
-@pytest.fixture(scope="module")
-def frames(seq_dir):
-    s = open_synthetic(seq_dir)
-    return [s[i] for i in range(len(s))]
+@pytest.fixture
+def frames(synthetic6_frames):
+    return synthetic6_frames
 
 
-@pytest.fixture(scope="module")
-def reference(frames):
-    return slam.run(frames, CFG)
+@pytest.fixture
+def reference(synthetic6_reference):
+    return synthetic6_reference
 
 
 def _session_after(frames, k):

@@ -6,21 +6,24 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from synthetic_tum import CFG, open_synthetic, render_frames, write_sequence
+from synthetic_tum import CFG
 from udgs_jax import slam
 
-N = 6
+
+# the session's 6-frame synthetic sequence and its reference run (tests/conftest.py)
+@pytest.fixture
+def seq_dir(synthetic6_dir):
+    return synthetic6_dir
 
 
-@pytest.fixture(scope="module")
-def seq_dir(tmp_path_factory):
-    return write_sequence(tmp_path_factory.mktemp("stream"), render_frames(N))
+@pytest.fixture
+def frames(synthetic6_frames):
+    return synthetic6_frames
 
 
-@pytest.fixture(scope="module")
-def frames(seq_dir):
-    s = open_synthetic(seq_dir)
-    return [s[i] for i in range(len(s))]
+@pytest.fixture
+def reference(synthetic6_reference):
+    return synthetic6_reference
 
 
 def assert_same_run(a, b):
@@ -32,10 +35,6 @@ def assert_same_run(a, b):
         np.testing.assert_array_equal(np.asarray(v), np.asarray(getattr(b.gmap, k)), err_msg=k)
     np.testing.assert_array_equal(np.asarray(a.state.key), np.asarray(b.state.key))
 
-
-@pytest.fixture(scope="module")
-def reference(frames):
-    return slam.run(frames, CFG)
 
 
 def test_step_loop_is_run(frames, reference):
