@@ -110,6 +110,8 @@ map_iters_kf: 20
 map_iters_frame: 1
 # Iterations of a closing map refinement over views drawn from all keyframes (Gaussians only; MonoGS's colour refinement). Runs after the last frame, inside the timed run.
 final_refine_iters: 200
+# The closing refinement also refines every keyframe's pose (the first stays fixed for gauge): a photometric bundle adjustment over the whole map; each other frame then moves with the keyframes around it (its correction interpolated between the one before and the one after).
+final_refine_poses: false
 # Keyframes rendered per mapping iteration, sampled from W = W_k u W_r (a stochastic estimate of the sum in Eq. 11).
 map_views_per_iter: 2
 # Always include the newest keyframe in each mapping iteration.

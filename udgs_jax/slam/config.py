@@ -109,6 +109,9 @@ DOCS: dict[str, str] = {
     "lr_quats": "Adam learning rate of the rotation quaternions.",
     "lr_colors": "Adam learning rate of the colours.",
     "lr_opacity": "Adam learning rate of the opacity logits.",
+    "final_refine_poses": "The closing refinement also refines every keyframe's pose (the first stays fixed for "
+    "gauge): a photometric bundle adjustment over the whole map; each other frame then moves with the keyframes "
+    "around it (its correction interpolated between the one before and the one after).",
     "lr_kf_pose_mult": "Window keyframe poses are refined at this times the tracking rates (MonoGS 0.5).",
     "optimize_kf_poses": "Refine the window keyframes' poses in mapping (the oldest stays fixed).",
     "isotropy_weight": "Weight of the isotropy regulariser mean|s - mean(s)|.",
@@ -208,6 +211,7 @@ class SlamConfig:
     map_iters_kf: int = 20
     map_iters_frame: int = 1
     final_refine_iters: int = 200
+    final_refine_poses: bool = False
     map_views_per_iter: int = 2
     map_latest_view: bool = True
     map_project_colors: bool = True

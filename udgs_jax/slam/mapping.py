@@ -100,24 +100,33 @@ def fuse_previous_keyframe(state: SlamState, cam: Camera, cfg: SlamConfig) -> Sl
 def refine_step(state: SlamState, n_iters, cam: Camera, cfg: SlamConfig) -> tuple[SlamState, jnp.ndarray]:
     """Final map refinement: ``n_iters`` iterations over views drawn from *all* keyframes.
 
-    Only the Gaussians move (poses and exposures stay as mapped), as in MonoGS's closing
-    colour refinement; it sharpens the map for rendering after tracking has finished.
+    By default only the Gaussians move (poses and exposures stay as mapped), as in MonoGS's
+    closing colour refinement; it sharpens the map for rendering after tracking has
+    finished. With ``final_refine_poses`` every keyframe pose but the first (gauge) is
+    refined with it, from a fresh optimiser state: a photometric bundle adjustment over the
+    whole map, which can take out drift that the local window could not.
     """
     key, k_it = jax.random.split(state.key)
-    K = state.kfs.capacity
-    views = jnp.where(state.kfs.used, jnp.arange(K, dtype=jnp.int32), -1)
+    kfs = state.kfs
+    K = kfs.capacity
+    views = jnp.where(kfs.used, jnp.arange(K, dtype=jnp.int32), -1)
     none = jnp.zeros((K,), bool)
-    return _iterate(state, n_iters, cam, cfg, key, k_it, views, none, none, False)
+    if not cfg.final_refine_poses:
+        return _iterate(state, n_iters, cam, cfg, key, k_it, views, none, none, False)
+    first = jnp.argmin(jnp.where(kfs.used, kfs.frame_index, jnp.iinfo(jnp.int32).max))
+    pose_mask = kfs.used & (jnp.arange(K) != first)
+    state = state.replace(kf_opt=kf_optimizer(cfg).init(kf_params(kfs)))
+    return _iterate(state, n_iters, cam, cfg, key, k_it, views, pose_mask, none, False, refine_poses=True)
 
 
-def _iterate(state, n_iters, cam, cfg, key, k_it, views, pose_mask, in_win, force_latest):
+def _iterate(state, n_iters, cam, cfg, key, k_it, views, pose_mask, in_win, force_latest, refine_poses=False):
     view_ok = views >= 0
     kfs = state.kfs
     g = state.gmap
     active = g.active
     gopt, kopt = gauss_optimizer(cfg), kf_optimizer(cfg)
     V = max(1, cfg.map_views_per_iter)
-    if not cfg.optimize_kf_poses:
+    if not (cfg.optimize_kf_poses or refine_poses):
         pose_mask = jnp.zeros_like(pose_mask)
 
     def loss_fn(gp, kp, picks, offsets):

@@ -25,6 +25,7 @@ import logging
 import time
 from typing import Optional
 
+import cv2
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -298,6 +299,39 @@ def _oracle_pose(state: SlamState, info: TrackInfo, host: HostState, frame: Fram
     return state, info, host
 
 
+def carry_corrections(poses_c2w: np.ndarray, kf_frames, kf_before_c2w: np.ndarray,
+                      kf_after_c2w: np.ndarray) -> np.ndarray:
+    """Move every frame with the keyframes around it after their poses were refined.
+
+    Keyframe ``j`` (frame ``kf_frames[j]``) moved by the world correction
+    ``W_j = after_j before_j^-1``; a frame between keyframes ``a`` and ``b`` gets ``W``
+    interpolated between ``W_a`` and ``W_b`` by its frame index (rotation along the
+    geodesic, translation linearly), one before the first or after the last keyframe that
+    keyframe's ``W``, so that its pose relative to the keyframes it was tracked against is
+    kept. poses_c2w: [N, 4, 4] float64 (NaN rows, lost frames, stay NaN); kf_frames: [K]
+    increasing frame indices; kf_*_c2w: [K, 4, 4]. Returns the corrected [N, 4, 4].
+    """
+    kf = np.asarray(kf_frames, int)
+    W = np.einsum("kij,kjl->kil", kf_after_c2w, np.linalg.inv(kf_before_c2w))
+    out = np.array(poses_c2w, np.float64, copy=True)
+    for f in range(len(out)):
+        b = int(np.searchsorted(kf, f, side="left"))
+        if b < len(kf) and kf[b] == f:
+            Wf = W[b]
+        elif b == 0 or b == len(kf):
+            Wf = W[min(b, len(kf) - 1)]
+        else:
+            a = b - 1
+            t = (f - kf[a]) / (kf[b] - kf[a])
+            Ra, Rb = W[a, :3, :3], W[b, :3, :3]
+            rvec = cv2.Rodrigues(np.ascontiguousarray(Ra.T @ Rb))[0]
+            Wf = np.eye(4)
+            Wf[:3, :3] = Ra @ cv2.Rodrigues(t * rvec)[0]
+            Wf[:3, 3] = (1 - t) * W[a, :3, 3] + t * W[b, :3, 3]
+        out[f] = Wf @ out[f]
+    return out
+
+
 def finish(ss: Session) -> SlamResult:
     """The closing map refinement (``final_refine_iters``, timed as mapping) and the result.
     ``ss`` itself is unchanged (a session can be finished, saved, or go on)."""
@@ -305,6 +339,7 @@ def finish(ss: Session) -> SlamResult:
         raise SlamError("no frames")
     cfg, cam, state, host = ss.config, ss.camera, ss.state, ss.host
     t0 = time.perf_counter()
+    kf_before = np.asarray(state.kfs.poses, np.float64)
     if cfg.final_refine_iters > 0:
         state, _ = refine_step(state, cfg.final_refine_iters, cam, cfg)
     jax.block_until_ready(state)
@@ -313,6 +348,10 @@ def finish(ss: Session) -> SlamResult:
     tracked = np.stack(host.tracked_c2w)
     poses = tracked.copy()
     kf_poses = np.asarray(state.kfs.poses, np.float64)
+    nk = len(host.kf_frames)
+    if cfg.final_refine_iters > 0 and cfg.final_refine_poses and nk:
+        poses = carry_corrections(poses, host.kf_frames, np.stack([inv_pose(T) for T in kf_before[:nk]]),
+                                  np.stack([inv_pose(T) for T in kf_poses[:nk]]))
     for slot, fi in enumerate(host.kf_frames):
         poses[fi] = inv_pose(kf_poses[slot])
     n = host.n_frames
