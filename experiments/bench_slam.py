@@ -108,7 +108,8 @@ def bench_once(args) -> dict:
     st = res.stats
     row = {
         "sequence": seq.name.replace("rgbd_dataset_", ""), "resolution": f"{res.camera.width}x{res.camera.height}",
-        "frames": n, "depth": args.depth, "config": args.name or _config_name(args),
+        "frames": n, "depth": args.depth, "config": (args.name or _config_name(args))
+        + (", warm compile cache" if os.environ.get("UDGS_JAX_COMPILE_CACHE", "off") != "off" else ""),
         "fps": n / wall, "fps_steady": 1.0 / statistics.median(steady), "compile_s": compile_s[0],
         "compiles": compile_s[1],
         "track_ms": 1e3 * st["time_track_s"] / n, "map_ms": 1e3 * st["time_map_s"] / n,
@@ -231,22 +232,39 @@ def main(argv=None) -> int:
     p.add_argument("--repeats", type=int, default=1, help="runs, each in a fresh process; the median is reported")
     p.add_argument("--out", type=Path, default=REPO / "experiments" / "results" / "bench_slam.md")
     p.add_argument("--no-write", action="store_true", help="print the row, leave the table alone")
+    p.add_argument("--warm-cache", action="store_true",
+                   help="measure with a warm persistent compilation cache (udgs_jax.compile_cache): one unmeasured "
+                   "run fills a fresh cache first, as a user's second run of a configuration; without it every run "
+                   "compiles from scratch (the cache off)")
     p.add_argument("--json", dest="json_out", default=None, help=argparse.SUPPRESS)  # a child's result
     args = p.parse_args(argv)
 
     from experiments.bench_render import git_rev, load_note, machine
 
     if args.json_out:  # a child process: one run, its row as JSON
+        from udgs_jax.compile_cache import enable
+
+        enable()  # the parent sets UDGS_JAX_COMPILE_CACHE: off, or the warm cache's folder
         Path(args.json_out).write_text(json.dumps(bench_once(args)))
         return 0
     print(f"machine: {machine()}; {load_note()}", flush=True)
     rows = []
-    child_argv = [a for a in (argv if argv is not None else sys.argv[1:])]
+    child_argv = [a for a in (argv if argv is not None else sys.argv[1:]) if a != "--warm-cache"]
+    env = dict(os.environ, UDGS_JAX_COMPILE_CACHE="off")
+    if args.warm_cache:
+        import tempfile
+
+        env["UDGS_JAX_COMPILE_CACHE"] = tempfile.mkdtemp(prefix="bench_slam_cache_")
+        print(f"filling the compilation cache {env['UDGS_JAX_COMPILE_CACHE']} (one unmeasured run)", flush=True)
+        tmp = Path(f"/tmp/bench_slam_{os.getpid()}_fill.json")
+        subprocess.run([sys.executable, "-m", "experiments.bench_slam", *child_argv, "--json", str(tmp)],
+                       check=True, cwd=REPO, env=env)
+        tmp.unlink()
     for k in range(args.repeats):
         tmp = Path(f"/tmp/bench_slam_{os.getpid()}_{k}.json")
-        # a fresh process per repeat: compilation counted every time, no warm caches
+        # a fresh process per repeat: compilation counted every time (or loaded from the warm cache)
         subprocess.run([sys.executable, "-m", "experiments.bench_slam", *child_argv, "--json", str(tmp)],
-                       check=True, cwd=REPO)
+                       check=True, cwd=REPO, env=env)
         rows.append(json.loads(tmp.read_text()))
         tmp.unlink()
         r = rows[-1]

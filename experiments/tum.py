@@ -285,12 +285,18 @@ def main(argv=None) -> int:
     p.add_argument("--monocular", choices=["auto", "on", "off"], default="auto",
                    help="the monocular overlay (udgs_jax.slam.config.MONOCULAR) over --config, before --set: "
                    "auto = on for every depth source but the sensor")
+    p.add_argument("--compile-cache", default=None, metavar="DIR|off",
+                   help="JAX's persistent compilation cache (udgs_jax.compile_cache): later runs skip most of "
+                   "the 20-30 s of compilation (default $UDGS_JAX_COMPILE_CACHE, else ~/.cache/udgs_jax/jax)")
     from udgs_jax.viz import add_viewer_args, viewer_from_args
 
     add_viewer_args(p)
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     logging.getLogger("jax").setLevel(logging.WARNING)
+    from udgs_jax.compile_cache import enable as enable_compile_cache
+
+    enable_compile_cache(args.compile_cache)
 
     from udgs_jax.slam.config import MONOCULAR, describe, is_monocular_source, load_config
 

@@ -8,6 +8,9 @@ REPO = Path(__file__).resolve().parents[1]
 
 def pytest_configure(config):
     config.addinivalue_line("markers", "slow: long-running test (deselect with -m 'not slow')")
+    # CLI runs started by tests (experiments.tum in a subprocess) compile from scratch and
+    # leave the user's compilation cache alone; tests/test_compile_cache.py turns it on itself
+    os.environ.setdefault("UDGS_JAX_COMPILE_CACHE", "off")
 
 
 @pytest.fixture(scope="session")
