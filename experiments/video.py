@@ -149,12 +149,17 @@ def main(argv=None, *, depth_fn: Optional[Callable] = None) -> int:
     p.add_argument("--set", nargs="*", metavar="KEY=VALUE", help="override config keys")
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--compile-cache", default=None, metavar="DIR|off",
+                   help="JAX's persistent compilation cache (udgs_jax.compile_cache; as experiments.tum)")
     from udgs_jax.viz import add_viewer_args, viewer_from_args
 
     add_viewer_args(p)
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     logging.getLogger("jax").setLevel(logging.WARNING)
+    from udgs_jax.compile_cache import enable as enable_compile_cache
+
+    enable_compile_cache(args.compile_cache)
 
     from udgs_jax.data.tum import DataError
     from udgs_jax.depth import make_depth_source

@@ -1,0 +1,142 @@
+"""A synthetic TUM sequence with fr3_teddy's camera motion: is the tracker's lag ours or the data's?
+
+    python -m experiments.synthetic_room OUT_DIR [--frames 100] [--seed 0]
+    python -m experiments.tum --seq OUT_DIR/rgbd_dataset_freiburg3_synthroom --max-frames 100
+
+A room of Gaussians (a closed box: textured back wall 3 m away, side walls, floor, a box, and a 'bear': an ellipsoid
+of small Gaussians 1.3 m in front of the camera, a silhouette against a background 1.7 m
+behind it, as in fr3_teddy) rendered by our rasterizer at 640x480 with the freiburg3
+intrinsics, along the relative ground-truth motion of the first frames of fr3_teddy (its
+mocap poses nearest to each RGB timestamp, moved to start in front of the room), and
+written in TUM's layout: rgb/ (8-bit), depth/ (16-bit, 1/5000 m, exact where the render
+is opaque, 0 elsewhere), rgb.txt, depth.txt (the same timestamps) and groundtruth.txt.
+
+What it has that real frames have: the motion (speed, rotation, its irregularity), a
+depth discontinuity, texture at every scale of the 320x240 image. What it does not
+have: sensor noise, depth-to-colour misregistration, motion blur, rolling shutter,
+exposure changes, view-dependent colour, mocap and timing error. So a bias that remains
+here is the method's (tracking, mapping, their interaction) and can be studied against
+exact ground truth; one that is gone here comes from the data. A study tool: its runs are
+never real-data results.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+NAME = "rgbd_dataset_freiburg3_synthroom"
+
+
+def room(seed: int = 0) -> dict:
+    """The room's Gaussians (world = the first camera's frame: x right, y down, z forward)."""
+    rng = np.random.default_rng(seed)
+    means, cols, scales = [], [], []
+
+    def texture(u, v, base):
+        # smooth bands plus blotches at two scales: gradients at every image scale
+        c = base + 0.18 * np.sin(9 * u[:, None] + np.array([0, 2, 4])) * np.cos(7 * v[:, None])
+        c += 0.12 * np.sin(41 * u[:, None] + 3 * v[:, None] + np.array([1, 3, 5]))
+        c += 0.15 * rng.uniform(-1, 1, (len(u), 3))
+        return np.clip(c, 0.04, 0.96)
+
+    def plane(origin, du, dv, su, sv, step, base):
+        nu, nv = int(su / step), int(sv / step)
+        a, b = np.meshgrid(np.arange(nu) / nu, np.arange(nv) / nv)
+        a, b = a.ravel() + rng.uniform(0, 0.5 / nu, a.size), b.ravel() + rng.uniform(0, 0.5 / nv, b.size)
+        p = origin + a[:, None] * su * du + b[:, None] * sv * dv
+        means.append(p)
+        cols.append(texture(a * su, b * sv, base))
+        scales.append(np.full((len(p), 3), 0.7 * step))
+
+    ex, ey, ez = np.eye(3)
+    # a closed box 5 m wide, 4 m deep: fr3_teddy's orbit turns the camera by tens of degrees
+    plane(np.array([-2.5, -2.2, 3.0]), ex, ey, 5.0, 3.1, 0.014, np.array([0.55, 0.45, 0.35]))  # back wall
+    plane(np.array([-2.5, -2.2, -1.0]), ez, ey, 4.0, 3.1, 0.014, np.array([0.4, 0.5, 0.55]))  # left wall
+    plane(np.array([2.5, -2.2, -1.0]), ez, ey, 4.0, 3.1, 0.014, np.array([0.6, 0.5, 0.4]))  # right wall
+    plane(np.array([-2.5, 0.9, -1.0]), ex, ez, 5.0, 4.0, 0.014, np.array([0.35, 0.45, 0.4]))  # floor
+    plane(np.array([0.45, -0.1, 1.9]), ex, ey, 0.5, 0.45, 0.008, np.array([0.25, 0.3, 0.7]))  # box front
+    # the bear: an ellipsoid (semi-axes 0.22, 0.3, 0.18 m) centred 1.3 m ahead, a bit left
+    n = 26000
+    d = rng.normal(size=(n, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    p = np.array([-0.15, 0.1, 1.3]) + d * np.array([0.22, 0.3, 0.18])
+    means.append(p)
+    th = np.arctan2(d[:, 0], d[:, 2])
+    cols.append(texture(2.0 * th, 2.5 * d[:, 1], np.array([0.6, 0.42, 0.25])))
+    scales.append(np.full((n, 3), 0.005))
+    m = np.concatenate(means).astype(np.float32)
+    k = len(m)
+    return dict(means=m, scales=np.concatenate(scales).astype(np.float32),
+                quats=np.tile(np.array([1.0, 0, 0, 0], np.float32), (k, 1)),
+                colors=np.concatenate(cols).astype(np.float32), opacities=np.full((k,), 0.98, np.float32))
+
+
+def teddy_motion(frames: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(timestamps [N], T_wc [N, 4, 4])``: fr3_teddy's mocap pose nearest to each of its
+    RGB timestamps (frames without one within 20 ms skipped), relative to the first."""
+    from udgs_jax.data.dataset import open_dataset
+
+    seq = open_dataset("fr3_teddy", None, max_frames=None, scale=0.5)
+    ts, Ts = [], []
+    for i in range(len(seq)):
+        P = seq.gt_pose(i) if hasattr(seq, "gt_pose") else seq[i].pose_c2w
+        if P is None:
+            continue
+        ts.append(seq.timestamps[i])
+        Ts.append(P)
+        if len(Ts) == frames:
+            break
+    Ts = np.stack(Ts)
+    return np.asarray(ts), np.einsum("ij,njk->nik", np.linalg.inv(Ts[0]), Ts)
+
+
+def write(out: Path, frames: int, seed: int = 0) -> Path:
+    import jax.numpy as jnp
+
+    from udgs_jax.data.trajectory import rotmat_to_quat_xyzw_np
+    from udgs_jax.data.tum import calibration
+    from udgs_jax.splatting import render
+
+    cam = calibration("freiburg3")[0]
+    sc = room(seed)
+    ts, Ts = teddy_motion(frames)
+    seq = Path(out) / NAME
+    (seq / "rgb").mkdir(parents=True, exist_ok=True)
+    (seq / "depth").mkdir(exist_ok=True)
+    rgb_l, dep_l, gt_l = ["# color images"], ["# depth maps"], ["# timestamp tx ty tz qx qy qz qw"]
+    for k, (t, T_wc) in enumerate(zip(ts, Ts)):
+        o = render(sc["means"], sc["scales"], sc["quats"], sc["colors"], sc["opacities"], cam,
+                   jnp.asarray(np.linalg.inv(T_wc), jnp.float32))
+        a = np.asarray(o.alpha)
+        depth = np.where(a > 0.5, np.asarray(o.depth) / np.maximum(a, 1e-6), 0.0)
+        rgb = (np.clip(np.asarray(o.color), 0, 1) * 255).round().astype(np.uint8)
+        cv2.imwrite(str(seq / f"rgb/{t:.6f}.png"), rgb[..., ::-1])
+        cv2.imwrite(str(seq / f"depth/{t:.6f}.png"), np.round(depth * 5000.0).astype(np.uint16))
+        rgb_l.append(f"{t:.6f} rgb/{t:.6f}.png")
+        dep_l.append(f"{t:.6f} depth/{t:.6f}.png")
+        q = rotmat_to_quat_xyzw_np(T_wc[None, :3, :3])[0]
+        gt_l.append(f"{t:.6f} " + " ".join(f"{v:.9f}" for v in (*T_wc[:3, 3], *q)))
+        print(f"\rframe {k + 1}/{len(ts)}", end="", flush=True)
+    print()
+    (seq / "rgb.txt").write_text("\n".join(rgb_l) + "\n")
+    (seq / "depth.txt").write_text("\n".join(dep_l) + "\n")
+    (seq / "groundtruth.txt").write_text("\n".join(gt_l) + "\n")
+    return seq
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m experiments.synthetic_room", description=__doc__.split("\n")[0])
+    p.add_argument("out")
+    p.add_argument("--frames", type=int, default=100)
+    p.add_argument("--seed", type=int, default=0)
+    a = p.parse_args(argv)
+    print(write(Path(a.out), a.frames, a.seed))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
