@@ -103,8 +103,9 @@ def refine_step(state: SlamState, n_iters, cam: Camera, cfg: SlamConfig) -> tupl
     By default only the Gaussians move (poses and exposures stay as mapped), as in MonoGS's
     closing colour refinement; it sharpens the map for rendering after tracking has
     finished. With ``final_refine_poses`` every keyframe pose but the first (gauge) is
-    refined with it, from a fresh optimiser state: a photometric bundle adjustment over the
-    whole map, which can take out drift that the local window could not.
+    refined with it, from a fresh optimiser state whose rates fall linearly to zero over the
+    refinement: a photometric bundle adjustment over the whole map, which can take out
+    drift that the local window could not.
     """
     key, k_it = jax.random.split(state.key)
     kfs = state.kfs
@@ -115,16 +116,20 @@ def refine_step(state: SlamState, n_iters, cam: Camera, cfg: SlamConfig) -> tupl
         return _iterate(state, n_iters, cam, cfg, key, k_it, views, none, none, False)
     first = jnp.argmin(jnp.where(kfs.used, kfs.frame_index, jnp.iinfo(jnp.int32).max))
     pose_mask = kfs.used & (jnp.arange(K) != first)
-    state = state.replace(kf_opt=kf_optimizer(cfg).init(kf_params(kfs)))
-    return _iterate(state, n_iters, cam, cfg, key, k_it, views, pose_mask, none, False, refine_poses=True)
+    kopt = kf_optimizer(cfg, decay_steps=cfg.final_refine_iters)
+    state = state.replace(kf_opt=kopt.init(kf_params(kfs)))
+    return _iterate(state, n_iters, cam, cfg, key, k_it, views, pose_mask, none, False, kopt=kopt)
 
 
-def _iterate(state, n_iters, cam, cfg, key, k_it, views, pose_mask, in_win, force_latest, refine_poses=False):
+def _iterate(state, n_iters, cam, cfg, key, k_it, views, pose_mask, in_win, force_latest, kopt=None):
+    """``kopt``: the keyframe optimiser of the closing bundle adjustment (its poses move
+    whatever ``optimize_kf_poses`` says); None: mapping's."""
     view_ok = views >= 0
     kfs = state.kfs
     g = state.gmap
     active = g.active
-    gopt, kopt = gauss_optimizer(cfg), kf_optimizer(cfg)
+    refine_poses = kopt is not None
+    gopt, kopt = gauss_optimizer(cfg), kopt or kf_optimizer(cfg)
     V = max(1, cfg.map_views_per_iter)
     if not (cfg.optimize_kf_poses or refine_poses):
         pose_mask = jnp.zeros_like(pose_mask)
