@@ -4,8 +4,9 @@
     python -m experiments.tracking_bias objective --frames 40 [--set ...] [--out F.json]
 
 Both run the SLAM with ``oracle_poses`` (a study tool: every tracked pose is replaced by the
-ground truth, so the map is built at true poses and never drifts), fr3_teddy, 320x240,
-sensor depth, the default configuration plus ``--set``.
+ground truth, so the map is built at true poses and never drifts), fr3_teddy (or ``--seq``,
+e.g. the synthetic room of experiments.synthetic_room, whose ground truth is exact),
+320x240, sensor depth, the default configuration plus ``--set``.
 
 ``track``: each frame is still tracked first, from the constant-velocity prediction of the
 true poses; per frame, the camera-centre error of the tracked pose and the *motion ratio*:
@@ -33,7 +34,7 @@ import sys
 import numpy as np
 
 
-def _setup(frames: int, sets):
+def _setup(frames: int, sets, seq_name: str = "fr3_teddy"):
     from experiments.tum import DEFAULT_CONFIG, _parse_set
     from udgs_jax.data.dataset import open_dataset
     from udgs_jax.slam.config import load_config
@@ -41,7 +42,7 @@ def _setup(frames: int, sets):
     ov = _parse_set(sets)
     ov.update(oracle_poses=True, progress=False)
     cfg = load_config(DEFAULT_CONFIG, ov)
-    return cfg, open_dataset("fr3_teddy", None, max_frames=frames, scale=0.5)
+    return cfg, open_dataset(seq_name, None, max_frames=frames, scale=0.5)
 
 
 def _centre(T) -> np.ndarray:
@@ -49,11 +50,11 @@ def _centre(T) -> np.ndarray:
     return -T[:3, :3].T @ T[:3, 3]
 
 
-def study_track(frames: int, sets) -> dict:
+def study_track(frames: int, sets, seq_name: str = "fr3_teddy") -> dict:
     from udgs_jax.slam import run
     from udgs_jax.slam import session as S
 
-    cfg, seq = _setup(frames, sets)
+    cfg, seq = _setup(frames, sets, seq_name)
     rec = []
     oracle = S._oracle_pose
 
@@ -82,7 +83,7 @@ def study_track(frames: int, sets) -> dict:
             "motion_ratio_mean": float(np.mean(ratios)), "frames_in_ratio": len(ratios)}
 
 
-def study_objective(frames: int, sets) -> dict:
+def study_objective(frames: int, sets, seq_name: str = "fr3_teddy") -> dict:
     import jax
     import jax.numpy as jnp
 
@@ -93,7 +94,7 @@ def study_objective(frames: int, sets) -> dict:
     from udgs_jax.slam.tracking import block_camera, downsample
     from udgs_jax.splatting import render
 
-    cfg, seq = _setup(frames, sets)
+    cfg, seq = _setup(frames, sets, seq_name)
     res = run(seq, cfg.replace(final_refine_iters=0))
     gs = activate(res.gmap)
     cam = res.camera
@@ -154,10 +155,11 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m experiments.tracking_bias", description=__doc__.split("\n")[0])
     p.add_argument("what", choices=["track", "objective"])
     p.add_argument("--frames", type=int, default=40)
+    p.add_argument("--seq", default="fr3_teddy", help="sequence (short name or path, e.g. an experiments.synthetic_room folder)")
     p.add_argument("--set", nargs="*", metavar="KEY=VALUE")
     p.add_argument("--out", default=None)
     args = p.parse_args(argv)
-    r = (study_track if args.what == "track" else study_objective)(args.frames, args.set)
+    r = (study_track if args.what == "track" else study_objective)(args.frames, args.set, args.seq)
     r["command"] = "python -m experiments.tracking_bias " + " ".join(sys.argv[1:] if argv is None else argv)
     print(json.dumps(r))
     if args.out:
