@@ -117,7 +117,8 @@ def test_frozen_frame_is_tracked_in_place(frames):
     res = slam.run(seq, CFG)
     assert all(s == "ok" for s in res.tracking)
     assert np.linalg.norm(res.tracked_c2w[4][:3, 3] - res.tracked_c2w[3][:3, 3]) < 0.005
-    assert np.linalg.norm(res.poses_c2w[5][:3, 3] - frames[4].pose_c2w[:3, 3]) < 0.02
+    # tracking after the repeat (the closing bundle adjustment then moves the keyframes)
+    assert np.linalg.norm(res.tracked_c2w[5][:3, 3] - frames[4].pose_c2w[:3, 3]) < 0.02
 
 
 def test_disk_full_while_writing_outputs(seq_dir, cli_env, tmp_path, monkeypatch, capsys):  # noqa: F811

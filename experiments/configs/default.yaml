@@ -80,8 +80,8 @@ agree_color: 0.1
 agree_depth: 0.25
 # A lost frame is tracked again from this many best-agreeing keyframe poses (and the last good pose); 0 = no relocalisation (lost frames stay lost).
 reloc_candidates: 3
-# Weight lambda of the photometric term in Eq. 10 (1 - lambda on depth).
-lambda_color: 0.5
+# Weight lambda of the photometric term in Eq. 10 (1 - lambda on depth), tracking and mapping. 0.7 measured best with sensor depth (fr3_teddy 200 frames: ATE 1.18 -> 0.69 cm, PSNR 23.4 -> 24.5 dB against 0.5; 0.9 tracks as well but maps fr1_xyz 0.7 dB worse; experiments/results/map_fidelity.md section 4).
+lambda_color: 0.7
 # Once the next keyframe is mapped, a keyframe's depth target becomes the fused estimate (D + w D_map) / (1 + w), w = kf_fuse_weight x the opacity of the Gaussians other keyframes created (multi-view evidence), on pixels within kf_fuse_gate of each other; else the raw prediction.
 kf_depth_fuse: false
 # Weight of the map's depth relative to the prior's in kf_depth_fuse.
@@ -110,8 +110,8 @@ map_iters_kf: 20
 map_iters_frame: 1
 # Iterations of a closing map refinement over views drawn from all keyframes (Gaussians only; MonoGS's colour refinement). Runs after the last frame, inside the timed run.
 final_refine_iters: 200
-# The closing refinement also refines every keyframe's pose (the first stays fixed for gauge): a photometric bundle adjustment over the whole map; each other frame then moves with the keyframes around it (its correction interpolated between the one before and the one after).
-final_refine_poses: false
+# The closing refinement also refines every keyframe's pose (the first stays fixed for gauge), at rates falling linearly to zero: a photometric bundle adjustment over the whole map; each other frame then moves with the keyframes around it (its correction interpolated between the one before and the one after). Measured on fr3_teddy 200 frames: ATE 1.18 -> 0.97 cm and PSNR 23.4 -> 23.7 dB (map_fidelity.md section 4).
+final_refine_poses: true
 # Keyframes rendered per mapping iteration, sampled from W = W_k u W_r (a stochastic estimate of the sum in Eq. 11).
 map_views_per_iter: 2
 # Always include the newest keyframe in each mapping iteration.

@@ -79,7 +79,9 @@ DOCS: dict[str, str] = {
     "agree_depth": "... and, where it has depth, its expected depth is within this fraction of it.",
     "reloc_candidates": "A lost frame is tracked again from this many best-agreeing keyframe poses (and the last "
     "good pose); 0 = no relocalisation (lost frames stay lost).",
-    "lambda_color": "Weight lambda of the photometric term in Eq. 10 (1 - lambda on depth).",
+    "lambda_color": "Weight lambda of the photometric term in Eq. 10 (1 - lambda on depth), tracking and mapping. "
+    "0.7 measured best with sensor depth (fr3_teddy 200 frames: ATE 1.18 -> 0.69 cm, PSNR 23.4 -> 24.5 dB against 0.5; "
+    "0.9 tracks as well but maps fr1_xyz 0.7 dB worse; experiments/results/map_fidelity.md section 4).",
     "kf_depth_fuse": "Once the next keyframe is mapped, a keyframe's depth target becomes the fused estimate "
     "(D + w D_map) / (1 + w), w = kf_fuse_weight x the opacity of the Gaussians other keyframes created "
     "(multi-view evidence), on pixels within kf_fuse_gate of each other; else the raw prediction.",
@@ -110,8 +112,9 @@ DOCS: dict[str, str] = {
     "lr_colors": "Adam learning rate of the colours.",
     "lr_opacity": "Adam learning rate of the opacity logits.",
     "final_refine_poses": "The closing refinement also refines every keyframe's pose (the first stays fixed for "
-    "gauge): a photometric bundle adjustment over the whole map; each other frame then moves with the keyframes "
-    "around it (its correction interpolated between the one before and the one after).",
+    "gauge), at rates falling linearly to zero: a photometric bundle adjustment over the whole map; each other frame "
+    "then moves with the keyframes around it (its correction interpolated between the one before and the one after). "
+    "Measured on fr3_teddy 200 frames: ATE 1.18 -> 0.97 cm and PSNR 23.4 -> 23.7 dB (map_fidelity.md section 4).",
     "lr_kf_pose_mult": "Window keyframe poses are refined at this times the tracking rates (MonoGS 0.5).",
     "optimize_kf_poses": "Refine the window keyframes' poses in mapping (the oldest stays fixed).",
     "isotropy_weight": "Weight of the isotropy regulariser mean|s - mean(s)|.",
@@ -194,7 +197,7 @@ class SlamConfig:
     agree_color: float = 0.1
     agree_depth: float = 0.25
     reloc_candidates: int = 3
-    lambda_color: float = 0.5
+    lambda_color: float = 0.7
     kf_depth_fuse: bool = False
     kf_fuse_weight: float = 1.0
     kf_fuse_gate: float = 0.2
@@ -211,7 +214,7 @@ class SlamConfig:
     map_iters_kf: int = 20
     map_iters_frame: int = 1
     final_refine_iters: int = 200
-    final_refine_poses: bool = False
+    final_refine_poses: bool = True
     map_views_per_iter: int = 2
     map_latest_view: bool = True
     map_project_colors: bool = True
