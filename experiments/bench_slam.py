@@ -159,6 +159,7 @@ def median_row(rows: list[dict]) -> dict:
 def parse_table(text: str) -> list[dict]:
     """The rows of a table written by :func:`write_table` (as strings keyed by column key)."""
     labels = {label: key for key, label in COLS}
+    labels["command"] = "note"  # the command and commit of each row, kept when another row is written
     rows, header = [], None
     for line in text.splitlines():
         if not line.startswith("|"):
@@ -213,7 +214,7 @@ def write_table(path: Path, new: dict, cmd: str, machine: str, rev: str) -> None
         "|" + "---|" * (len(COLS) + 1),
     ]
     for r in kept + [cells]:
-        lines.append("| " + " | ".join(r.get(k, "-") for k, _ in COLS) + f" | {r.get('note', r.get(None, '-'))} |")
+        lines.append("| " + " | ".join(r.get(k, "-") for k, _ in COLS) + f" | {r.get('note', '-')} |")
     tmp = path.with_suffix(".tmp")
     tmp.write_text("\n".join(lines) + "\n")
     os.replace(tmp, path)

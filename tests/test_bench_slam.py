@@ -22,6 +22,8 @@ def test_table_round_trip_keeps_other_rows(tmp_path):
     teddy = [r for r in rows if r["sequence"] == "freiburg3_teddy"]
     assert len(teddy) == 1 and teddy[0]["fps"] == "0.90"
     assert rows[0]["rss_quarters_mb"] == "1000, 1200, 1500, 1800"
+    # each row keeps its own command and commit
+    assert rows[0]["note"].startswith("`cmd b` at abc123") and teddy[0]["note"].startswith("`cmd c` at def456")
 
 
 def test_regression_warning_over_20_percent(tmp_path):
