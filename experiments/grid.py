@@ -185,7 +185,10 @@ def load_grid(path: Path, out_root: Optional[Path] = None, cpus: Optional[float]
                             argv += ["--set", *(_set_arg(k, v) for k, v in c["set"].items())]
                         if seed is not None:
                             argv += ["--seed", str(int(seed))]
-                        name = template.format(seq=seq, depth=str(depth).split(":")[0], config=c["name"])
+                        # a sequence given as a path is named by its folder (the run's output
+                        # folder is out_root/name: a path there would put it beside the data)
+                        name = template.format(seq=Path(str(seq)).name, depth=Path(str(depth).split(":")[0]).name,
+                                               config=c["name"])
                         if seed is not None:
                             name += f"-s{int(seed)}"
                         if name in seen:

@@ -47,6 +47,11 @@ grid:
     h = a.hash
     cfg.write_text("track_iters: 6\n")
     assert next(s for s in load_grid(g)[1] if s.name == a.name).hash != h
+    # a sequence given as a path: the run is named (and its outputs placed) by the folder's name
+    _, (p,) = load_grid(_grid(tmp_path, f"out_root: {tmp_path / 'out'}\ngrid: [{{sequences: [/data/x/rgbd_seq]}}]\n",
+                              "path.yaml"))
+    assert p.name == "rgbd_seq-sensor-default" and p.out == str(tmp_path / "out" / p.name)
+    assert p.argv[:2] == ("--seq", "/data/x/rgbd_seq")
     with pytest.raises(GridError, match="unknown keys"):
         load_grid(_grid(tmp_path, "grid: {sequences: [x]}\nbogus: 1\n", "bad.yaml"))
     with pytest.raises(GridError, match="two runs named"):
