@@ -44,8 +44,8 @@ track_lr_trans: 0.002
 track_lr_rot: 0.003
 # Adam learning rate of the per-frame affine exposure (a, b): I' = exp(a) I + b. 0 keeps it fixed: with it on, tracking's exposure absorbs the map's colour error and keyframes pass it on to mapping (measured: -2.3 dB on fr1_xyz, see experiments/results/map_fidelity.md).
 track_lr_exposure: 0.0
-# Tracking optimiser: 'gn' (Levenberg-Marquardt on the per-pixel residuals of Eq. 10, Huber/IRLS, forward-mode Jacobian) or 'adam' (first order, track_iters iterations).
-track_method: adam
+# Tracking optimiser: 'gn' (Levenberg-Marquardt on the per-pixel residuals of Eq. 10, Huber/IRLS, forward-mode Jacobian) or 'adam' (first order, track_iters iterations). 'gn' measured better with sensor depth (fr3_teddy 200 frames: ATE 0.61 -> 0.59 cm, PSNR 24.8 -> 25.1 dB, 0.68 -> 0.95 FPS; fr1_xyz 0.54 -> 0.48 cm; experiments/results/map_fidelity.md section 5); the monocular overlay keeps 'adam' (its Cauchy kernel).
+track_method: gn
 # Maximum linearisations (renders with 6 pose tangents) per frame with track_method 'gn'.
 track_gn_iters: 8
 # 'gn' stops when the norm of the pose step [rho (m), theta (rad)] falls below this.

@@ -50,7 +50,9 @@ DOCS: dict[str, str] = {
     "0 keeps it fixed: with it on, tracking's exposure absorbs the map's colour error and keyframes "
     "pass it on to mapping (measured: -2.3 dB on fr1_xyz, see experiments/results/map_fidelity.md).",
     "track_method": "Tracking optimiser: 'gn' (Levenberg-Marquardt on the per-pixel residuals of Eq. 10, "
-    "Huber/IRLS, forward-mode Jacobian) or 'adam' (first order, track_iters iterations).",
+    "Huber/IRLS, forward-mode Jacobian) or 'adam' (first order, track_iters iterations). 'gn' measured better with "
+    "sensor depth (fr3_teddy 200 frames: ATE 0.61 -> 0.59 cm, PSNR 24.8 -> 25.1 dB, 0.68 -> 0.95 FPS; fr1_xyz 0.54 -> "
+    "0.48 cm; experiments/results/map_fidelity.md section 5); the monocular overlay keeps 'adam' (its Cauchy kernel).",
     "track_gn_iters": "Maximum linearisations (renders with 6 pose tangents) per frame with track_method 'gn'.",
     "track_gn_eps": "'gn' stops when the norm of the pose step [rho (m), theta (rad)] falls below this.",
     "track_gn_rtol": "... or when an accepted step lowers the robust cost by less than this fraction.",
@@ -179,7 +181,7 @@ class SlamConfig:
     track_lr_trans: float = 0.002
     track_lr_rot: float = 0.003
     track_lr_exposure: float = 0.0
-    track_method: str = "adam"
+    track_method: str = "gn"
     track_gn_iters: int = 8
     track_gn_eps: float = 5e-4
     track_gn_rtol: float = 1e-3
@@ -349,6 +351,9 @@ MONOCULAR: dict[str, Any] = {
     "insert_depth_err": 0.25,
     # colour carries more of Eq. 10 (measured on fr3_teddy 60 frames: 5.53 -> 4.02 cm)
     "lambda_color": 0.8,
+    # all of the above was measured with Adam tracking, whose geometric term takes geo_kernel
+    # (Gauss-Newton's is Huber): the monocular runs keep it
+    "track_method": "adam",
 }
 
 
