@@ -93,7 +93,9 @@ def test_tracked_exposure_absorbs_map_colour_error(lr_exposure):
     d["colors"][:] = np.clip(sc["colors"] * 0.85 + 0.1, 0, 1)  # the map's colours: off by a gain and an offset
     d["opacity_logits"][:] = np.log(0.99 / 0.01)
     fr = synthetic_frames(2)[1]
-    cfg = SlamConfig(progress=False, depth_filter=False, track_iters=60, track_lr_exposure=lr_exposure, lambda_color=0.9)
+    # Adam's exposure learning rate is the mechanism under test (GN's is track_gn_exposure)
+    cfg = SlamConfig(progress=False, depth_filter=False, track_method="adam", track_iters=60,
+                     track_lr_exposure=lr_exposure, lambda_color=0.9)
     st = init_state(ROOM, cfg, np.linalg.inv(fr.pose_c2w))
     st = st.replace(gmap=G.from_numpy(d))
     fd = FrameData(rgb=jnp.asarray(fr.rgb, jnp.float32) / 255.0, depth=jnp.asarray(fr.depth),

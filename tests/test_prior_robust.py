@@ -155,14 +155,15 @@ def test_anchored_alignment_absorbs_a_jittering_prior_scale(frames):
     the Cauchy kernel and the keyframe fusion it is as good as with exact depth."""
     factor = {f.index: (1.0 if f.index == 0 else (1.12 if f.index % 2 else 0.88)) for f in frames}
     depth_fn = lambda fr: fr.depth * factor[fr.index]  # noqa: E731
-    base = SlamConfig(**FAST)
+    base = SlamConfig(**{**FAST, "track_method": "adam"})  # as the monocular overlay: the Cauchy kernel is Adam's
     raw = run(frames, base, depth_fn)
     # unbounded step: the jumps here (0.24 in log scale) are the test's, not a network's drift
     robust = base.replace(align_depth="scale", align_anchor_kfs=2, align_gain=1.0, align_max_step=0.0,
                           prior_conf="map", geo_kernel="cauchy", kf_depth_fuse=True)
     res = run(frames, robust, depth_fn)
     assert not res.diverged
-    # measured: raw 66 cm, robust 0.6 cm (exact depth: 0.7 cm)
-    assert _ate(res, frames) < 0.05 * _ate(raw, frames), (_ate(res, frames), _ate(raw, frames))
+    # measured: raw 15.4 cm, robust 0.85 cm (before the closing bundle adjustment and lambda
+    # 0.7 became the default: 66 and 0.6 cm; exact depth: 0.7 cm)
+    assert _ate(res, frames) < 0.1 * _ate(raw, frames), (_ate(res, frames), _ate(raw, frames))
     assert _ate(res, frames) < 0.01
     assert bool(np.asarray(res.state.kfs.fused).sum() >= 1)
