@@ -18,29 +18,13 @@ import numpy as np
 import pytest
 
 from synthetic_tum import CFG, SCALE
-from test_stream import assert_same_run
+from test_stream import assert_same_run, frames, reference, seq_dir  # noqa: F401  (fixtures)
 from udgs_jax import slam
 from udgs_jax.slam.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from udgs_jax.slam.config import to_yaml
 
 REPO = Path(__file__).resolve().parents[1]
 N = 6
-
-
-# the session's 6-frame synthetic sequence and its reference run (tests/conftest.py)
-@pytest.fixture
-def seq_dir(synthetic6_dir):
-    return synthetic6_dir
-
-
-@pytest.fixture
-def frames(synthetic6_frames):
-    return synthetic6_frames
-
-
-@pytest.fixture
-def reference(synthetic6_reference):
-    return synthetic6_reference
 
 
 def _session_after(frames, k):
