@@ -92,6 +92,22 @@ def trajectory_metrics(result, gt) -> dict:
             m.update(rpe_1s_trans_cm=100 * rs.trans_rmse, rpe_1s_rot_deg=rs.rot_rmse, rpe_1s_frames=d1s)
     except Exception as e:
         m["rpe_error"] = str(e)
+    # The poses as the tracker returned them, before mapping and the closing bundle
+    # adjustment refined them: the tracker's own lag (its Sim(3) scale) is seen apart.
+    tracked = np.asarray(result.tracked_c2w)
+    tposed = posed & np.isfinite(tracked).all(axis=(1, 2))
+    try:
+        est_t = Trajectory(result.timestamps[tposed], tracked[tposed])
+        for al in ("se3", "sim3"):
+            r = ate(est_t, gt, align=al, max_diff=0.02)
+            m[f"ate_{al}_tracked_cm"] = 100 * r.rmse
+            if al == "sim3":
+                m["sim3_scale_tracked"] = r.scale
+        r1 = rpe(est_t, gt, delta=1, max_diff=0.02)
+        if "gt_motion_per_frame_cm" in m:
+            m["rpe_ratio_1frame_tracked"] = 100 * r1.trans_rmse / max(m["gt_motion_per_frame_cm"], 1e-12)
+    except Exception as e:  # too few pairs
+        m["ate_tracked_error"] = str(e)
     return m
 
 

@@ -18,5 +18,5 @@ grid:
       - {name: lambda09, file: experiments/configs/default.yaml, set: {lambda_color: 0.9}}
       - {name: block-low-pass, file: experiments/configs/default.yaml, set: {track_block_low_pass: true}}
       - {name: full-res, file: experiments/configs/default.yaml, set: {track_scale: 1.0}}
-      - {name: gn, file: experiments/configs/default.yaml, set: {track_method: gn}}
+      - {name: adam, file: experiments/configs/default.yaml, set: {track_method: adam}}
       - {name: no-closing-ba, file: experiments/configs/default.yaml, set: {final_refine_poses: false}}
