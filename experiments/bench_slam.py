@@ -75,11 +75,15 @@ def bench_once(args) -> dict:
     from udgs_jax.slam.config import load_config
 
     compile_s = [0.0, 0]
+    per_program: dict = {}  # fun_name -> [seconds traced + compiled, compilations]
 
-    def on_event(event: str, duration: float, **_kw) -> None:
+    def on_event(event: str, duration: float, **kw) -> None:
         if event in ("/jax/core/compile/backend_compile_duration", "/jax/core/compile/jaxpr_trace_duration"):
             compile_s[0] += duration
             compile_s[1] += event.endswith("backend_compile_duration")
+            e = per_program.setdefault(str(kw.get("fun_name", "?")), [0.0, 0])
+            e[0] += duration
+            e[1] += event.endswith("backend_compile_duration")
 
     jax.monitoring.register_event_duration_secs_listener(on_event)
     overrides = _parse_set(args.set)
@@ -114,6 +118,9 @@ def bench_once(args) -> dict:
         "compiles": compile_s[1],
         "track_ms": 1e3 * st["time_track_s"] / n, "map_ms": 1e3 * st["time_map_s"] / n,
         "host_ms": 1e3 * st["time_host_s"] / n, "depth_ms": 1e3 * st["time_depth_s"] / n,
+        "refine_s": st.get("time_refine_s", float("nan")),
+        # where the compile time goes: the programs that cost most, (name, seconds, compilations)
+        "compile_top": [(k, round(v[0], 2), v[1]) for k, v in sorted(per_program.items(), key=lambda kv: -kv[1][0])[:10]],
         "keyframes": st["keyframes"], "gaussians": st["gaussians"],
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
         "rss_quarters_mb": [rss[k] for k in sorted(rss)], "load": os.getloadavg()[1],
@@ -272,7 +279,10 @@ def main(argv=None) -> int:
         print(f"run {k + 1}/{args.repeats}: {r['fps']:.2f} FPS end to end, {r['fps_steady']:.2f} steady; "
               f"track {r['track_ms']:.0f} / map {r['map_ms']:.0f} / host {r['host_ms']:.0f} / depth "
               f"{r['depth_ms']:.0f} ms per frame; compile {r['compile_s']:.1f} s; peak {r['peak_rss_mb']:.0f} MB; "
-              f"ATE Sim(3) {_fmt('ate_sim3_cm', r.get('ate_sim3_cm'))} cm", flush=True)
+              f"ATE Sim(3) {_fmt('ate_sim3_cm', r.get('ate_sim3_cm'))} cm; closing refinement {r['refine_s']:.1f} s",
+              flush=True)
+        print("  compile time by program (s, compilations): "
+              + ", ".join(f"{name} {sec:.1f} ({n})" for name, sec, n in r["compile_top"]), flush=True)
     row = median_row(rows)
     try:
         committed = parse_table(subprocess.check_output(

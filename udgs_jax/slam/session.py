@@ -343,8 +343,8 @@ def finish(ss: Session) -> SlamResult:
     if cfg.final_refine_iters > 0:
         state, _ = refine_step(state, cfg.final_refine_iters, cam, cfg)
     jax.block_until_ready(state)
-    host = host.add_times(map=time.perf_counter() - t0 if cfg.final_refine_iters > 0 else 0.0,
-                          wall=time.perf_counter() - t0)
+    t_refine = time.perf_counter() - t0
+    host = host.add_times(map=t_refine if cfg.final_refine_iters > 0 else 0.0, wall=t_refine)
     tracked = np.stack(host.tracked_c2w)
     poses = tracked.copy()
     kf_poses = np.asarray(state.kfs.poses, np.float64)
@@ -362,7 +362,7 @@ def finish(ss: Session) -> SlamResult:
         "gaussians": G.num_active(state.gmap), "capacity": state.gmap.capacity, "grow_events": host.n_grow,
         "densified": host.densified,
         "time_track_s": host.time_track_s, "time_map_s": host.time_map_s, "time_host_s": host.time_host_s,
-        "time_depth_s": host.time_depth_s,
+        "time_depth_s": host.time_depth_s, "time_refine_s": t_refine,  # the closing refinement (also in time_map_s)
         "mean_track_iters": host.n_track_iters / max(n - 1, 1), "diverged_frames": len(host.diverged),
         **{f"frames_{k}": v for k, v in counts.items()},
     }
