@@ -1,6 +1,8 @@
 # Is far sensor depth where the fr3_teddy scale shortfall enters (issue 8)? Half of the
 # valid Kinect depth of fr3_teddy lies beyond 2-4 m (up to 7 m), where the sensor's error
-# grows with z^2; these runs cut the depth used (tracking and mapping) at 3 and 4 m.
+# grows with z^2; this run cuts the depth used (tracking and mapping) at 4 m. Measured
+# (tracking_gn.md section 4): 5.3 cm, scale 1.12; the far background is what holds the
+# tracker, so a cut at 3 m was not run.
 #
 #   python -m experiments.grid experiments/grids/tracking_depth.yaml --sequential
 title: Depth range, fr3_teddy 200, 320x240, sensor depth
@@ -12,4 +14,3 @@ grid:
     depths: [sensor]
     configs:
       - {name: max-depth-4, file: experiments/configs/default.yaml, set: {max_depth: 4.0}}
-      - {name: max-depth-3, file: experiments/configs/default.yaml, set: {max_depth: 3.0}}
