@@ -1,6 +1,7 @@
 """A synthetic TUM sequence with fr3_teddy's camera motion: is the tracker's lag ours or the data's?
 
     python -m experiments.synthetic_room OUT_DIR [--frames 100] [--seed 0]
+        [--motion-blur F] [--rolling-shutter R] [--name NAME]
     python -m experiments.tum --seq OUT_DIR/rgbd_dataset_freiburg3_synthroom --max-frames 100
 
 A room of Gaussians (a closed box: textured back wall 3 m away, side walls, floor, a box, and a 'bear': an ellipsoid
@@ -18,6 +19,14 @@ exposure changes, view-dependent colour, mocap and timing error. So a bias that 
 here is the method's (tracking, mapping, their interaction) and can be studied against
 exact ground truth; one that is gone here comes from the data. A study tool: its runs are
 never real-data results.
+
+Two of the missing effects can be put back, one at a time, to see whether either brings
+back the lag measured on the real frames: ``--motion-blur F`` averages the colour image
+over an exposure of ``F`` frame intervals centred on the timestamp; ``--rolling-shutter R``
+reads the rows out over ``R`` frame intervals (the top row earliest; the timestamp is the
+middle row's). Poses between frames are interpolated from the neighbouring ground truth
+(rotation along the geodesic, translation linearly); the depth stays exact at the
+timestamp's pose, and groundtruth.txt holds the timestamps' poses.
 """
 from __future__ import annotations
 
@@ -94,7 +103,23 @@ def teddy_motion(frames: int) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(ts), np.einsum("ij,njk->nik", np.linalg.inv(Ts[0]), Ts)
 
 
-def write(out: Path, frames: int, seed: int = 0) -> Path:
+def pose_at(Ts: np.ndarray, k: int, s: float) -> np.ndarray:
+    """T_wc at ``s`` frame intervals from frame ``k`` (``|s| <= 1``), interpolated toward the
+    neighbouring frame (clamped at the ends of the sequence)."""
+    j = min(max(k + (1 if s > 0 else -1), 0), len(Ts) - 1)
+    a = abs(s)
+    if j == k or a == 0:
+        return Ts[k]
+    Ra, Rb = Ts[k][:3, :3], Ts[j][:3, :3]
+    rvec = cv2.Rodrigues(np.ascontiguousarray(Ra.T @ Rb))[0]
+    T = np.eye(4)
+    T[:3, :3] = Ra @ cv2.Rodrigues(a * rvec)[0]
+    T[:3, 3] = (1 - a) * Ts[k][:3, 3] + a * Ts[j][:3, 3]
+    return T
+
+
+def write(out: Path, frames: int, seed: int = 0, motion_blur: float = 0.0, rolling_shutter: float = 0.0,
+          name: str = NAME) -> Path:
     import jax.numpy as jnp
 
     from udgs_jax.data.trajectory import rotmat_to_quat_xyzw_np
@@ -104,16 +129,29 @@ def write(out: Path, frames: int, seed: int = 0) -> Path:
     cam = calibration("freiburg3")[0]
     sc = room(seed)
     ts, Ts = teddy_motion(frames)
-    seq = Path(out) / NAME
+    seq = Path(out) / name
     (seq / "rgb").mkdir(parents=True, exist_ok=True)
     (seq / "depth").mkdir(exist_ok=True)
     rgb_l, dep_l, gt_l = ["# color images"], ["# depth maps"], ["# timestamp tx ty tz qx qy qz qw"]
+    view = lambda T: render(sc["means"], sc["scales"], sc["quats"], sc["colors"], sc["opacities"], cam,  # noqa: E731
+                            jnp.asarray(np.linalg.inv(T), jnp.float32))
+    n_blur = 1 if motion_blur <= 0 else 9  # exposure samples
+    n_rows = 1 if rolling_shutter <= 0 else 8  # row bands read out one after another
+    H = cam.height
     for k, (t, T_wc) in enumerate(zip(ts, Ts)):
-        o = render(sc["means"], sc["scales"], sc["quats"], sc["colors"], sc["opacities"], cam,
-                   jnp.asarray(np.linalg.inv(T_wc), jnp.float32))
+        o = view(T_wc)
         a = np.asarray(o.alpha)
         depth = np.where(a > 0.5, np.asarray(o.depth) / np.maximum(a, 1e-6), 0.0)
-        rgb = (np.clip(np.asarray(o.color), 0, 1) * 255).round().astype(np.uint8)
+        color = np.asarray(o.color, np.float64)
+        if n_blur > 1 or n_rows > 1:
+            color = np.zeros_like(color)
+            for b in range(n_rows):
+                r0, r1 = b * H // n_rows, (b + 1) * H // n_rows
+                t_row = rolling_shutter * ((b + 0.5) / n_rows - 0.5)
+                for e in range(n_blur):
+                    t_exp = motion_blur * ((e + 0.5) / n_blur - 0.5) if n_blur > 1 else 0.0
+                    color[r0:r1] += np.asarray(view(pose_at(Ts, k, t_row + t_exp)).color)[r0:r1] / n_blur
+        rgb = (np.clip(color, 0, 1) * 255).round().astype(np.uint8)
         cv2.imwrite(str(seq / f"rgb/{t:.6f}.png"), rgb[..., ::-1])
         cv2.imwrite(str(seq / f"depth/{t:.6f}.png"), np.round(depth * 5000.0).astype(np.uint16))
         rgb_l.append(f"{t:.6f} rgb/{t:.6f}.png")
@@ -133,8 +171,15 @@ def main(argv=None) -> int:
     p.add_argument("out")
     p.add_argument("--frames", type=int, default=100)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--motion-blur", type=float, default=0.0, metavar="F",
+                   help="exposure time in frame intervals (colour averaged over it; 0 = none)")
+    p.add_argument("--rolling-shutter", type=float, default=0.0, metavar="R",
+                   help="row readout time in frame intervals, top row first (0 = global shutter)")
+    p.add_argument("--name", default=NAME, help="the sequence folder's name")
     a = p.parse_args(argv)
-    print(write(Path(a.out), a.frames, a.seed))
+    if not (0 <= a.motion_blur <= 1 and 0 <= a.rolling_shutter <= 1):
+        p.error("--motion-blur and --rolling-shutter must be in [0, 1] frame intervals")
+    print(write(Path(a.out), a.frames, a.seed, a.motion_blur, a.rolling_shutter, a.name))
     return 0
 
 
