@@ -1,0 +1,38 @@
+"""The synthetic room's pose interpolation (motion blur and rolling shutter sample poses
+between frames with it)."""
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from experiments.synthetic_room import pose_at
+
+
+def _poses():
+    Ts = []
+    for k in range(3):
+        T = np.eye(4)
+        T[:3, :3] = cv2.Rodrigues(np.array([0.0, 0.1 * k, 0.02 * k]))[0]
+        T[:3, 3] = [0.01 * k, -0.02 * k * k, 0.005]
+        Ts.append(T)
+    return np.stack(Ts)
+
+
+def test_pose_at_frames_and_between():
+    Ts = _poses()
+    np.testing.assert_allclose(pose_at(Ts, 1, 0.0), Ts[1])
+    np.testing.assert_allclose(pose_at(Ts, 1, 1.0), Ts[2], atol=1e-12)
+    np.testing.assert_allclose(pose_at(Ts, 1, -1.0), Ts[0], atol=1e-12)
+    h = pose_at(Ts, 1, 0.5)
+    np.testing.assert_allclose(h[:3, 3], 0.5 * (Ts[1][:3, 3] + Ts[2][:3, 3]))
+    # half the relative rotation: applying it twice gives the whole
+    R_half = Ts[1][:3, :3].T @ h[:3, :3]
+    np.testing.assert_allclose(R_half @ R_half, Ts[1][:3, :3].T @ Ts[2][:3, :3], atol=1e-12)
+    np.testing.assert_allclose(h[:3, :3] @ h[:3, :3].T, np.eye(3), atol=1e-12)
+
+
+@pytest.mark.parametrize("k, s", [(0, -0.4), (2, 0.4)])
+def test_pose_at_clamps_at_the_ends(k, s):
+    Ts = _poses()
+    np.testing.assert_allclose(pose_at(Ts, k, s), Ts[k])
