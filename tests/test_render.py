@@ -346,7 +346,8 @@ def test_inside_scan_while_loop_and_vmap():
     batched = jax.jit(jax.vmap(lambda t: render(*scene, CAM, retract(t, T0)).color))(taus)
     for k in range(3):
         single = render_j(*scene, CAM, retract(taus[k], T0)).color
-        np.testing.assert_allclose(np.asarray(batched[k]), np.asarray(single), atol=1e-6)
+        # two compiled programs (batched and not) may round the projection differently
+        np.testing.assert_allclose(np.asarray(batched[k]), np.asarray(single), rtol=1e-5, atol=1e-6)
     vg = jax.jit(jax.vmap(grad))(taus)
     np.testing.assert_allclose(np.asarray(vg[1]), np.asarray(jax.jit(grad)(taus[1])), rtol=1e-4, atol=1e-7)
 

@@ -20,6 +20,8 @@ Conventions (3DGS / gsplat):
 """
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 
@@ -117,27 +119,51 @@ def project(
     Returns:
         :class:`Projected`; float fields share the inputs' dtype.
     """
-    dtype = means.dtype
-    R = T_cw[:3, :3]
-    pc, in_front, safe_pc, safe_scales, safe_quats = _camera_points(means, scales, quats, opacities, T_cw)
-    z_raw = pc[:, 2]
-    x, y, z = safe_pc[:, 0], safe_pc[:, 1], safe_pc[:, 2]
+    R, t = T_cw[:3, :3], T_cw[:3, 3]
+    # Everything below is [N]-wise arithmetic on the components (structure of arrays):
+    # XLA's CPU code for [N, 3] arrays and batched 3x3 products is several times slower
+    # than these fused loops, and the projection runs over every slot of the map's
+    # capacity, active or not (measured: 17.2 -> 13.7 ms forward, 23.8 -> 16.6 ms
+    # forward+backward for 65536 slots).
+    mx, my, mz = means[:, 0], means[:, 1], means[:, 2]
+    px = R[0, 0] * mx + R[0, 1] * my + R[0, 2] * mz + t[0]
+    py = R[1, 0] * mx + R[1, 1] * my + R[1, 2] * mz + t[1]
+    pz = R[2, 0] * mx + R[2, 1] * my + R[2, 2] * mz + t[2]
+    s0, s1, s2 = scales[:, 0], scales[:, 1], scales[:, 2]
+    qw, qx, qy, qz = quats[:, 0], quats[:, 1], quats[:, 2], quats[:, 3]
+    finite = functools.reduce(jnp.logical_and, [jnp.isfinite(v) for v in (px, py, pz, s0, s1, s2, qw, qx, qy, qz,
+                                                                            opacities)])
+    # culled Gaussians get a harmless point, scale and rotation (as _camera_points), so that
+    # neither the values nor the gradients of the live ones see inf/NaN through jnp.where
+    in_front = finite & (pz > NEAR_PLANE)
+    x, y, z = jnp.where(in_front, px, 0.0), jnp.where(in_front, py, 0.0), jnp.where(in_front, pz, 1.0)
+    s0, s1, s2 = (jnp.where(in_front, v, 1.0) for v in (s0, s1, s2))
+    qw = jnp.where(in_front, qw, 1.0)
+    qx, qy, qz = (jnp.where(in_front, v, 0.0) for v in (qx, qy, qz))
+    inv_n = 1.0 / jnp.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+    qw, qx, qy, qz = qw * inv_n, qx * inv_n, qy * inv_n, qz * inv_n
+    r00, r01, r02 = 1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qw * qz), 2 * (qx * qz + qw * qy)
+    r10, r11, r12 = 2 * (qx * qy + qw * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qw * qx)
+    r20, r21, r22 = 2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy)
     inv_z = 1.0 / z
 
     tan_x, tan_y = cam.tan_half_fov
     tx = jnp.clip(x * inv_z, -1.3 * tan_x, 1.3 * tan_x) * z
     ty = jnp.clip(y * inv_z, -1.3 * tan_y, 1.3 * tan_y) * z
-    # Sigma2d = (J R M)(J R M)^T with M = R_q diag(s), written as [N]-wise arithmetic:
-    # XLA's CPU batched 3x3 matmuls cost several times more than these fused loops.
-    # J = [[fx/z, 0, -fx tx/z^2], [0, fy/z, -fy ty/z^2]]; rows of A = J R are [N, 3].
-    a0 = (cam.fx * inv_z)[:, None] * R[0][None, :] - (cam.fx * tx * inv_z * inv_z)[:, None] * R[2][None, :]
-    a1 = (cam.fy * inv_z)[:, None] * R[1][None, :] - (cam.fy * ty * inv_z * inv_z)[:, None] * R[2][None, :]
-    M = quat_to_rotmat(safe_quats) * safe_scales[:, None, :]  # [N, 3, 3], M[:, i, k] = Rq_ik s_k
-    b0 = jnp.sum(a0[:, :, None] * M, axis=1)  # rows of A M, [N, 3]
-    b1 = jnp.sum(a1[:, :, None] * M, axis=1)
-    a = jnp.sum(b0 * b0, axis=-1) + low_pass
-    b = jnp.sum(b0 * b1, axis=-1)
-    c = jnp.sum(b1 * b1, axis=-1) + low_pass
+    # Sigma2d = B B^T with B = J R Rq diag(s); J = [[fx/z, 0, -fx tx/z^2], [0, fy/z, -fy ty/z^2]]
+    j00, j02 = cam.fx * inv_z, -cam.fx * tx * inv_z * inv_z
+    j11, j12 = cam.fy * inv_z, -cam.fy * ty * inv_z * inv_z
+    a00, a01, a02 = j00 * R[0, 0] + j02 * R[2, 0], j00 * R[0, 1] + j02 * R[2, 1], j00 * R[0, 2] + j02 * R[2, 2]
+    a10, a11, a12 = j11 * R[1, 0] + j12 * R[2, 0], j11 * R[1, 1] + j12 * R[2, 1], j11 * R[1, 2] + j12 * R[2, 2]
+    b00 = (a00 * r00 + a01 * r10 + a02 * r20) * s0
+    b01 = (a00 * r01 + a01 * r11 + a02 * r21) * s1
+    b02 = (a00 * r02 + a01 * r12 + a02 * r22) * s2
+    b10 = (a10 * r00 + a11 * r10 + a12 * r20) * s0
+    b11 = (a10 * r01 + a11 * r11 + a12 * r21) * s1
+    b12 = (a10 * r02 + a11 * r12 + a12 * r22) * s2
+    a = b00 * b00 + b01 * b01 + b02 * b02 + low_pass
+    b = b00 * b10 + b01 * b11 + b02 * b12
+    c = b10 * b10 + b11 * b11 + b12 * b12 + low_pass
     det = a * c - b * b
     ok = in_front & (det > 0)
     safe_det = jnp.where(ok, det, 1.0)
