@@ -61,6 +61,10 @@
 #include <type_traits>
 #include <vector>
 
+#if defined(__AVX__)
+#include <immintrin.h>
+#endif
+
 #include "xla/ffi/api/ffi.h"
 #include "rasterize_signature.h"
 
@@ -174,6 +178,7 @@ struct Scratch {
   std::vector<unsigned char> splats;  // Splat<T>[n], T float or double
   std::vector<unsigned char> slots;   // backward: T[intersections][6 + F]; JVP: T[n][K][6 + F]
   std::vector<std::vector<unsigned char>> tile;  // per worker tile state (generic F, JVP)
+  std::vector<unsigned char> flags;   // JVP: per Gaussian, whether its tangents are finite
 };
 
 class ScratchLease {
@@ -292,8 +297,35 @@ inline auto HSum(Vec v) {
 #endif
 }
 
+// The sums of 8 vectors, each in HSum's order (so bit for bit HSum's), by a transposing
+// tree of shuffles.
+template <typename Vec, typename E>
+inline void HSum8(const Vec* v, E* out) {
+#if defined(__clang__) || (defined(__GNUC__) && __GNUC__ >= 12)
+  Vec b[4], c[2];
+  for (int i = 0; i < 4; ++i)  // [v_2i[0..3] + v_2i[4..7], v_2i+1[0..3] + v_2i+1[4..7]]
+    b[i] = __builtin_shufflevector(v[2 * i], v[2 * i + 1], 0, 1, 2, 3, 8, 9, 10, 11) +
+           __builtin_shufflevector(v[2 * i], v[2 * i + 1], 4, 5, 6, 7, 12, 13, 14, 15);
+  for (int i = 0; i < 2; ++i)  // + the pairs 2 apart
+    c[i] = __builtin_shufflevector(b[2 * i], b[2 * i + 1], 0, 1, 8, 9, 4, 5, 12, 13) +
+           __builtin_shufflevector(b[2 * i], b[2 * i + 1], 2, 3, 10, 11, 6, 7, 14, 15);
+  const Vec d = __builtin_shufflevector(c[0], c[1], 0, 8, 2, 10, 4, 12, 6, 14) +
+                __builtin_shufflevector(c[0], c[1], 1, 9, 3, 11, 5, 13, 7, 15);
+  constexpr int kLane[8] = {0, 4, 2, 6, 1, 5, 3, 7};  // d's lane of each input
+  for (int i = 0; i < 8; ++i) out[i] = d[kLane[i]];
+#else
+  for (int i = 0; i < 8; ++i) out[i] = HSum(v[i]);
+#endif
+}
+
 template <typename Vec>
 inline bool AnyLane(Vec m) {
+#if defined(__AVX__)
+  if constexpr (sizeof(Vec) == 32) {
+    const __m256i v = reinterpret_cast<__m256i>(m);
+    return !_mm256_testz_si256(v, v);  // one vptest
+  }
+#endif
   using E = std::remove_reference_t<decltype(m[0])>;
   E b[kLanes];
   std::memcpy(b, &m, sizeof(b));
@@ -302,31 +334,41 @@ inline bool AnyLane(Vec m) {
   return acc != 0;
 }
 
-// exp for x <= 0. float: 2^n * p(f) with n = round(x log2 e), |f| <= 1/2 and a degree-6
-// Taylor polynomial of 2^f (relative error ~1.2e-7, float epsilon), branch-free on whole
-// vectors; libm's expf does not vectorise. double keeps std::exp per lane, which the
-// float64 gradient checks hold to 1e-12.
-inline f32x8 ExpNonPositive(f32x8 x) {
-  x = x < -87.0f ? Bcast<f32x8>(-87.0f) : x;
-  const f32x8 y = x * 1.44269504088896341f;
-  const f32x8 r = (y + 12582912.0f) - 12582912.0f;  // round to nearest (|y| < 2^22)
-  const f32x8 f = (y - r) * 0.693147180559945309f;  // e^f = 2^(y - r), |f| <= ln2 / 2
-  f32x8 p = Bcast<f32x8>(1.0f / 720.0f);
-  p = p * f + 1.0f / 120.0f;
-  p = p * f + 1.0f / 24.0f;
-  p = p * f + 1.0f / 6.0f;
-  p = p * f + 0.5f;
-  p = p * f + 1.0f;
-  p = p * f + 1.0f;
-  const i32x8 bits = (__builtin_convertvector(r, i32x8) + 127) << 23;
-  return p * (f32x8)bits;  // generic vector casts reinterpret the bits
+// Lane-wise select by mask bits: (m & v), v where m is -1, +0 where m is 0 (a NaN or inf
+// in v does not survive a zero lane, unlike a multiplication by 0).
+template <typename V, typename M>
+inline V And(M m, V v) {
+  return (V)(m & (M)v);  // generic vector casts reinterpret the bits
 }
 
-inline f64x8 ExpNonPositive(f64x8 x) {
-  for (int i = 0; i < kLanes; ++i) x[i] = std::exp(x[i]);
-  return x;
+// 2^y for y <= 0 (0 where y > 0, which the callers skip like a faint splat). float:
+// 2^n * p(f) with n = round(y), |f| <= 1/2 and the degree-6 Taylor polynomial of
+// 2^f = e^(f ln 2) (relative error ~1.2e-7, float epsilon), branch-free on whole vectors;
+// libm's exp2f does not vectorise. n comes from the low bits of the rounding addition.
+// double keeps std::exp2 per lane, which the float64 gradient checks hold to 1e-12.
+inline f32x8 Exp2NonPositive(f32x8 y) {
+  const i32x8 pos = y > 0.0f;
+  y = y < -125.0f ? Bcast<f32x8>(-125.0f) : y;
+  const f32x8 z = y + 12582912.0f;  // 1.5 2^23: round to nearest, n in the low mantissa bits
+  const f32x8 f = y - (z - 12582912.0f);
+  f32x8 p = Bcast<f32x8>(1.5403530393381609e-4f);
+  p = p * f + 1.3333558146428443e-3f;
+  p = p * f + 9.6181291076284772e-3f;
+  p = p * f + 5.5504108664821580e-2f;
+  p = p * f + 2.4022650695910071e-1f;
+  p = p * f + 6.9314718055994531e-1f;
+  p = p * f + 1.0f;
+  // z's bits are 0x4B400000 + n; shifted by 23 the constant part drops out.
+  const i32x8 bits = ((i32x8)z + 127) << 23;
+  return And(~pos, p * (f32x8)bits);
 }
 
+inline f64x8 Exp2NonPositive(f64x8 y) {
+  for (int i = 0; i < kLanes; ++i) y[i] = y[i] > 0.0 ? 0.0 : std::exp2(y[i]);
+  return y;
+}
+
+constexpr double kLog2e = 1.44269504088896340736;
 constexpr double kMinAlpha = 1.0 / 255.0;
 constexpr double kMaxAlpha = 0.99;
 constexpr double kMinTransmittance = 1e-4;
@@ -474,22 +516,10 @@ struct Splat {
   T mx, my, a, b, c, o;
   T inv_a;
   T k2;                    // alpha >= 1/255 needs d^T conic d <= k2 = 2 log(255 o)
+  T qa, qb, qc;            // log2 e power = (qa dx + qb dy) dx + qc dy^2
   int px0, py0, px1, py1;  // inclusive pixel box where alpha >= 1/255 is possible
   bool live;
-
-  // Inclusive pixel span of row py inside the ellipse d^T conic d <= k2 (clipped to the
-  // box); false if the row misses it. Solves a dx^2 + 2 b dy dx + c dy^2 - k2 <= 0.
-  bool RowSpan(int py, int* lo, int* hi) const {
-    const T dy = T(py) - my;
-    const T disc = b * b * dy * dy - a * (c * dy * dy - k2);
-    if (!(disc >= T(0))) return false;
-    const T root = std::sqrt(disc), centre = -b * dy;
-    // 0.01 px of slack covers rounding in the blending loop's own evaluation of power.
-    const T xl = mx + (centre - root) * inv_a - T(0.01), xh = mx + (centre + root) * inv_a + T(0.01);
-    *lo = std::max(px0, static_cast<int>(std::max<T>(std::ceil(xl), T(px0) - 1)));
-    *hi = std::min(px1, static_cast<int>(std::min<T>(std::floor(xh), T(px1) + 1)));
-    return *lo <= *hi;
-  }
+  bool finite;             // a, b, c, o finite (then alpha is finite on every pixel)
 };
 
 // Per-Gaussian blending constants and the pixel box of its ellipse, in image coordinates
@@ -504,7 +534,11 @@ inline Splat<T> PrepareSplat(const T* means2d, const T* conics, const T* opac, i
   s.c = conics[3 * g + 2];
   s.o = opac[g];
   s.inv_a = T(1) / s.a;
+  s.qa = T(-0.5 * kLog2e) * s.a;
+  s.qb = T(-kLog2e) * s.b;
+  s.qc = T(-0.5 * kLog2e) * s.c;
   s.live = false;
+  s.finite = std::isfinite(s.a) && std::isfinite(s.b) && std::isfinite(s.c) && std::isfinite(s.o);
   const T det = s.a * s.c - s.b * s.b;
   const T k2 = T(2) * std::log(T(255) * s.o);  // NaN or <= 0 when o is too small
   s.k2 = k2;
@@ -538,8 +572,16 @@ inline Splat<T> ClipToTile(Splat<T> s, int x0, int y0, int x1, int y1) {
 }
 
 template <typename T>
+inline bool AllFinite(const T* v, int64_t count) {
+  bool ok = true;
+  for (int64_t i = 0; i < count; ++i) ok &= std::isfinite(v[i]);
+  return ok;
+}
+
+// With `feats`, .finite also says that the Gaussian's features are finite.
+template <typename T>
 Splat<T>* PrepareSplats(int64_t n, const T* means2d, const T* conics, const T* opac, const int32_t* order, int W,
-                        int H, Scratch& scratch, const Pool& pool) {
+                        int H, Scratch& scratch, const Pool& pool, const T* feats = nullptr, int64_t F = 0) {
   Splat<T>* splats = GrowAs<Splat<T>>(scratch.splats, n);
   const int64_t chunk = 8192;
   pool.For((n + chunk - 1) / chunk, [&](int, int64_t c) {
@@ -547,49 +589,111 @@ Splat<T>* PrepareSplats(int64_t n, const T* means2d, const T* conics, const T* o
       const int32_t g = order[k];
       if (g < 0) break;  // the order is -1 padded at the end
       splats[g] = PrepareSplat(means2d, conics, opac, g, W, H);
+      if (feats) splats[g].finite = splats[g].finite && AllFinite(feats + g * F, F);
     }
   });
   return splats;
 }
 
-// The windows covering the span [lo, hi] of a tile row that starts at pixel x0: their
-// first pixels, 1 or 2 of them. A single window is placed over the span, clamped inside
-// the tile's 16 pixels of state.
-inline int Windows(int lo, int hi, int x0, int wx[2]) {
-  if (hi - lo < kLanes) {
-    wx[0] = std::min(lo, x0 + kTile - kLanes);
-    return 1;
-  }
-  wx[0] = x0;
-  wx[1] = x0 + kLanes;
-  return 2;
-}
-
-// One window of a splat's row: the offsets dx of its pixels (lane i is pixel wx + i),
-// exp(power) (0 where power > 0, which is skipped like a faint splat) and the span mask.
-// The three passes share this so that they evaluate alpha with the same arithmetic and
-// therefore agree on every threshold.
+// The 8-pixel windows of a splat (clipped to a tile), shared by the three passes so that
+// they evaluate alpha with the same arithmetic and therefore agree on every threshold.
+//
+// Row py of the splat touches the pixels of the span [lo, hi] of the ellipse
+// d^T conic d <= k2 (clipped to the box; 0.01 px of slack covers rounding in the
+// evaluation of power), outside which alpha < 1/255. A span that fits in 8 pixels gets
+// one window placed over it, clamped inside the tile's 16 pixels of state, a wider one the
+// two halves of the tile row. The spans of all rows come from one vector pass.
+//
+// For a splat with finite a, b, c, o (all of them in practice) the passes do not mask the
+// lanes of a window outside the span: alpha < 1/255 there (that is what the span is), so
+// the alpha test already skips them, which gives the image of evaluating all 256 pixels
+// of the tile. Pixels of a tile outside the image are never blended (their tile state
+// says so). Otherwise (`exact`) they also mask by the span, as evaluating only the span.
 template <typename T>
-struct Window {
-  using V = typename Lanes<T>::V;
-  using M = typename Lanes<T>::M;
-  V dx, gauss;
-  M span;
+struct WindowList {
+  static constexpr int kMax = 2 * kTile;
+  int n = 0;
+  int32_t p[kMax];            // first pixel in the tile state (row * 16 + column)
+  int32_t lo[kMax], hi[kMax];  // the span, relative to the window's first pixel
+  T dx0[kMax];                // wx - mx
+  T dy[kMax];
+  T qy[kMax], qyy[kMax];      // log2 e power = (qa dx + qy) dx + qyy
 };
 
 template <typename T>
-inline Window<T> EvalWindow(const Splat<T>& s, T dy, int wx, int lo, int hi) {
+inline int BuildWindows(const Splat<T>& s, int x0, int y0, WindowList<T>& wl) {
+  alignas(64) T dyr[kTile], qyr[kTile], qyyr[kTile];
+  alignas(64) int32_t lor[kTile], hir[kTile];
+  const int rows = s.py1 - s.py0 + 1;
+  const T bb = s.b * s.b, px0m = T(s.px0) - 1, px1p = T(s.px1) + 1;
+  // Blocks of 8 rows of a fixed trip count, so that they compile to whole vectors; rows
+  // past py1 are unused.
+  for (int r0 = 0; r0 < rows; r0 += kLanes)
+  for (int r = r0; r < r0 + kLanes; ++r) {
+    const T dy = T(s.py0 + r) - s.my;
+    const T disc = bb * dy * dy - s.a * (s.c * dy * dy - s.k2);
+    const T root = std::sqrt(disc >= T(0) ? disc : T(0)), centre = -s.b * dy;
+    const T xl = s.mx + (centre - root) * s.inv_a - T(0.01), xh = s.mx + (centre + root) * s.inv_a + T(0.01);
+    const T cl = std::ceil(xl), fh = std::floor(xh);
+    const int32_t l = static_cast<int32_t>(cl < px0m ? px0m : cl);  // std::max / std::min
+    const int32_t h = static_cast<int32_t>(px1p < fh ? px1p : fh);
+    const bool ok = disc >= T(0);
+    lor[r] = std::max(s.px0, l);
+    hir[r] = ok ? std::min(s.px1, h) : s.px0 - 1;
+    dyr[r] = dy;
+    qyr[r] = s.qb * dy;
+    qyyr[r] = s.qc * dy * dy;
+  }
+  int n = 0;
+  auto emit = [&](int r, int wx, int l, int h) {
+    wl.p[n] = (s.py0 + r - y0) * kTile + (wx - x0);
+    wl.lo[n] = l - wx;
+    wl.hi[n] = h - wx;
+    wl.dx0[n] = T(wx) - s.mx;
+    wl.dy[n] = dyr[r];
+    wl.qy[n] = qyr[r];
+    wl.qyy[n] = qyyr[r];
+    ++n;
+  };
+  for (int r = 0; r < rows; ++r) {
+    const int l = lor[r], h = hir[r];
+    if (l > h) continue;
+    if (h - l < kLanes) {
+      emit(r, std::min(l, x0 + kTile - kLanes), l, h);
+    } else {
+      emit(r, x0, l, h);
+      emit(r, x0 + kLanes, l, h);
+    }
+  }
+  wl.n = n;
+  return n;
+}
+
+// One window of a splat: dx of its pixels (lane i is pixel wx + i) and exp(power)
+// (0 where power > 0, which is skipped like a faint splat).
+template <typename T>
+struct Window {
   using V = typename Lanes<T>::V;
-  using M = typename Lanes<T>::M;
+  V dx, gauss;
+};
+
+template <typename T>
+inline Window<T> EvalWindow(const Splat<T>& s, const WindowList<T>& wl, int i) {
+  using V = typename Lanes<T>::V;
   Window<T> w;
-  const M xi = LaneIndex<M>() + wx;
-  w.span = (xi >= lo) & (xi <= hi);
-  w.dx = (LaneIndex<V>() + T(wx)) - s.mx;
-  const V dx = w.dx;
-  const V power = T(-0.5) * (s.a * dx * dx + s.c * dy * dy) - s.b * dx * dy;
-  const V zero = {};
-  w.gauss = power > T(0) ? zero : ExpNonPositive(zero < power ? zero : power);
+  w.dx = LaneIndex<V>() + wl.dx0[i];
+  const V y = (s.qa * w.dx + wl.qy[i]) * w.dx + wl.qyy[i];
+  w.gauss = Exp2NonPositive(y);
   return w;
+}
+
+// The span mask of window i (the `exact` evaluation).
+template <typename T>
+inline typename Lanes<T>::M SpanMask(const WindowList<T>& wl, int i) {
+  using M = typename Lanes<T>::M;
+  using MI = typename Lanes<T>::MI;
+  const M xi = LaneIndex<M>();
+  return (xi >= MI(wl.lo[i])) & (xi <= MI(wl.hi[i]));
 }
 
 template <typename T>
@@ -624,7 +728,7 @@ void Forward(int64_t n, int64_t F_, int W, int H, const T* means2d, const T* con
   scratch->tile.resize(std::max<size_t>(scratch->tile.size(), pool.threads()));
   DepthOrder<T>(n, depths, rects, tiles_x, tiles_y, order, &*scratch);
   const TileLists lists = BuildTileLists(order, n, rects, tiles_x, tiles_y, *scratch, false);
-  const Splat<T>* splats = PrepareSplats(n, means2d, conics, opac, order, W, H, *scratch, pool);
+  const Splat<T>* splats = PrepareSplats(n, means2d, conics, opac, order, W, H, *scratch, pool, feats, F);
   std::fill(n_touched, n_touched + n, 0);
 
   const int64_t tiles = static_cast<int64_t>(tiles_x) * tiles_y;
@@ -633,54 +737,71 @@ void Forward(int64_t n, int64_t F_, int W, int H, const T* means2d, const T* con
     const int x0 = tx * kTile, y0 = ty * kTile;
     const int x1 = std::min(x0 + kTile, W) - 1, y1 = std::min(y0 + kTile, H) - 1;
     const int npix = (x1 - x0 + 1) * (y1 - y0 + 1);
-    // Tile state, pixel p = row * 16 + column; features [F][p].
+    // Tile state, pixel p = row * 16 + column; features [F][p]. trans is negated once a
+    // pixel has stopped (T >= 1e-4 > 0 while it is open), and is -1 outside the image.
     alignas(64) T trans[kTilePixels];
-    alignas(64) MI done[kTilePixels], last_k[kTilePixels];  // done: -1 once a pixel has stopped
+    alignas(64) MI last_k[kTilePixels];
     TileBuffer<T, (kF > 0 ? kF : 1) * kTilePixels> acc(*scratch, worker, F * kTilePixels);
-    std::fill(trans, trans + kTilePixels, T(1));
-    std::fill(done, done + kTilePixels, MI(0));
+    for (int p = 0; p < kTilePixels; ++p) trans[p] = (p % kTile <= x1 - x0 && p / kTile <= y1 - y0) ? T(1) : T(-1);
     std::fill(last_k, last_k + kTilePixels, MI(0));
     std::fill(acc.p, acc.p + F * kTilePixels, T(0));
     int64_t ndone = 0;
+    WindowList<T> wl;
 
     const int64_t begin = lists.offsets[tile], end = lists.offsets[tile + 1];
     for (int64_t k = begin; k < end && ndone < npix; ++k) {
       const int32_t g = lists.ids[k];
       const Splat<T> s = ClipToTile(splats[g], x0, y0, x1, y1);
       if (!s.live) continue;
+      const int nw = BuildWindows(s, x0, y0, wl);
+      if (nw == 0) continue;
       const T* f = feats + g * F;
       const M kth = Bcast<M>(static_cast<MI>(k - begin + 1));
-      M hits = {}, stops = {};  // lane counts (masks are -1), summed once per splat
-      for (int py = s.py0; py <= s.py1; ++py) {
-        int lo, hi, wx[2];
-        if (!s.RowSpan(py, &lo, &hi)) continue;
-        const T dy = T(py) - s.my;
-        for (int v = 0, nw = Windows(lo, hi, x0, wx); v < nw; ++v) {
-          const Window<T> win = EvalWindow(s, dy, wx[v], lo, hi);
-          const int p = (py - y0) * kTile + (wx[v] - x0);
+      M hits = {};  // lane counts (masks are -1), summed once per splat
+      T* const accp = acc.p;
+      V fv[kF > 0 ? kF : 1];  // the features as vectors (kF = 4; generic F reads f)
+      for (int j = 0; j < kF; ++j) fv[j] = Bcast<V>(f[j]);
+      auto blend_windows = [&](auto exact_tag) {
+        constexpr bool kExact = decltype(exact_tag)::value;
+        for (int i = 0; i < nw; ++i) {
+          const Window<T> win = EvalWindow(s, wl, i);
+          const int p = wl.p[i];
           const V alpha = Min<T>(s.o * win.gauss, T(kMaxAlpha));
           const V t = Load<V>(trans + p);
-          const M dn = Load<M>(done + p);
-          // open: inside the span, not stopped and not too faint (a NaN alpha stays open,
-          // as the scalar `alpha < 1/255` test let it).
-          const M open = win.span & ~dn & ~(alpha < T(kMinAlpha));
+          // open: not stopped and not too faint (a NaN alpha or T stays open, as the
+          // scalar `alpha < 1/255` test let it).
+          M open = ~(t <= T(0)) & ~(alpha < T(kMinAlpha));
+          if constexpr (kExact) open &= SpanMask(wl, i);
           const V test_t = t * (T(1) - alpha);
           const M stop = open & (test_t < T(kMinTransmittance));
           const M blend = open & ~stop;
-          stops -= stop;
           hits -= blend;
           const V w = alpha * t;
-          for (int64_t j = 0; j < F; ++j) {
-            T* aj = acc.p + j * kTilePixels + p;
-            const V a = Load<V>(aj);
-            Store(aj, blend ? a + f[j] * w : a);
+          if constexpr (kExact) {
+            for (int64_t j = 0; j < F; ++j) {
+              T* aj = accp + j * kTilePixels + p;
+              const V a = Load<V>(aj);
+              Store(aj, blend ? a + f[j] * w : a);
+            }
+          } else {  // finite features: adding f * 0 leaves the other pixels as they were
+            const V wb = And(blend, w);
+            T* const ap = accp + p;
+            for (int64_t j = 0; j < F; ++j) {
+              T* aj = ap + j * kTilePixels;
+              Store(aj, Load<V>(aj) + (kF > 0 ? fv[j] : Bcast<V>(f[j])) * wb);
+            }
           }
-          Store(trans + p, blend ? test_t : t);
-          Store(done + p, dn | stop);
+          V tn = blend ? test_t : t;
+          if (AnyLane(stop)) {  // rare: pixels that stop here
+            ndone -= HSum(stop);
+            tn = stop ? -t : tn;
+          }
+          Store(trans + p, tn);
           Store(last_k + p, blend ? kth : Load<M>(last_k + p));
         }
-      }
-      ndone += HSum(stops);
+      };
+      if (s.finite) blend_windows(std::false_type{});
+      else blend_windows(std::true_type{});
       const int64_t h = HSum(hits);
       if (h) __atomic_fetch_add(&n_touched[g], static_cast<int32_t>(h), __ATOMIC_RELAXED);
     }
@@ -688,7 +809,7 @@ void Forward(int64_t n, int64_t F_, int W, int H, const T* means2d, const T* con
       for (int px = x0; px <= x1; ++px) {
         const int p = (py - y0) * kTile + (px - x0);
         const int64_t o = static_cast<int64_t>(py) * W + px;
-        final_t[o] = trans[p];
+        final_t[o] = trans[p] < T(0) ? -trans[p] : trans[p];
         last[o] = static_cast<int32_t>(last_k[p]);
         for (int64_t j = 0; j < F; ++j) out[o * F + j] = acc.p[j * kTilePixels + p];
       }
@@ -719,7 +840,7 @@ void Backward(int64_t n, int64_t F_, int W, int H, const T* means2d, const T* co
   ScratchLease scratch;
   scratch->tile.resize(std::max<size_t>(scratch->tile.size(), pool.threads()));
   const TileLists lists = BuildTileLists(order, n, rects, tiles_x, tiles_y, *scratch, true);
-  const Splat<T>* splats = PrepareSplats(n, means2d, conics, opac, order, W, H, *scratch, pool);
+  const Splat<T>* splats = PrepareSplats(n, means2d, conics, opac, order, W, H, *scratch, pool, feats, F);
   const int64_t tiles = static_cast<int64_t>(tiles_x) * tiles_y;
   const int64_t stride = 6 + F;  // mx, my, a, b, c, o, feats...
   T* slots = GrowAs<T>(scratch->slots, static_cast<size_t>(lists.offsets[tiles] * stride));
@@ -744,6 +865,7 @@ void Backward(int64_t n, int64_t F_, int W, int H, const T* means2d, const T* co
     std::fill(last_k, last_k + kTilePixels, MI(0));
     std::fill(rest, rest + 2 * F * kTilePixels, T(0));
     int32_t max_last = 0;
+    bool finite = true;  // of the tile state; see `exact` below
     for (int py = y0; py <= y1; ++py)
       for (int px = x0; px <= x1; ++px) {
         const int p = (py - y0) * kTile + (px - x0);
@@ -752,53 +874,81 @@ void Backward(int64_t n, int64_t F_, int W, int H, const T* means2d, const T* co
         // dL/dalpha_i through T_final = prod (1 - alpha_j) is g_alpha T_final / (1 - alpha_i):
         // the numerator is constant along the list.
         ga[p] = g_alpha[o] * final_t[o];
+        finite &= std::isfinite(ga[p]) & std::isfinite(trans[p]);
         last_k[p] = static_cast<MI>(last[o]);
         max_last = std::max(max_last, last[o]);
-        for (int64_t j = 0; j < F; ++j) gpix[j * kTilePixels + p] = g_out[o * F + j];
+        for (int64_t j = 0; j < F; ++j) {
+          gpix[j * kTilePixels + p] = g_out[o * F + j];
+          finite &= std::isfinite(g_out[o * F + j]);
+        }
       }
     const int64_t begin = lists.offsets[tile], count = lists.offsets[tile + 1] - begin;
     T* tslots = slots + begin * stride;
     std::fill(tslots + max_last * stride, tslots + count * stride, T(0));  // behind every pixel's last
+    WindowList<T> wl;
     for (int64_t kk = max_last - 1; kk >= 0; --kk) {
       T* slot = tslots + kk * stride;
       const int32_t g = lists.ids[begin + kk];
       const Splat<T> s = ClipToTile(splats[g], x0, y0, x1, y1);
       std::fill(slot, slot + stride, T(0));
       if (!s.live) continue;
+      const int nw = BuildWindows(s, x0, y0, wl);
+      if (nw == 0) continue;
       const T* f = feats + g * F;
       V sx = zero, sy = zero, sxx = zero, sxy = zero, syy = zero, sop = zero;
       for (int64_t j = 0; j < F; ++j) gf[j] = zero;
-      M any = {};
       const M kth = Bcast<M>(static_cast<MI>(kk));
-      for (int py = s.py0; py <= s.py1; ++py) {
-        int lo, hi, wx[2];
-        if (!s.RowSpan(py, &lo, &hi)) continue;
-        const T dy = T(py) - s.my;
-        for (int v = 0, nw = Windows(lo, hi, x0, wx); v < nw; ++v) {
-          const Window<T> win = EvalWindow(s, dy, wx[v], lo, hi);
-          const int p = (py - y0) * kTile + (wx[v] - x0);
+      V fv[kF > 0 ? kF : 1];
+      for (int j = 0; j < kF; ++j) fv[j] = Bcast<V>(f[j]);
+      auto undo_windows = [&](auto exact_tag) {
+        constexpr bool kExact = decltype(exact_tag)::value;
+        for (int i = 0; i < nw; ++i) {
+          const Window<T> win = EvalWindow(s, wl, i);
+          const int p = wl.p[i];
+          const T dy = wl.dy[i];
           const V raw = s.o * win.gauss;
           const V alpha = Min<T>(raw, T(kMaxAlpha));
-          const M use = win.span & (kth < Load<M>(last_k + p)) & ~(alpha < T(kMinAlpha));
-          any |= use;
-          const V one_minus = T(1) - alpha;
+          M use = (kth < Load<M>(last_k + p)) & ~(alpha < T(kMinAlpha));
+          if constexpr (kExact) use &= SpanMask(wl, i);
           const V t_after = Load<V>(trans + p);
-          const V t_before = t_after / one_minus;
-          const V w = alpha * t_before;
           V rg = zero;  // sum_j dL/dout_j (f_j - rest_j)
-          for (int64_t j = 0; j < F; ++j) {
-            const V gj = Load<V>(gpix + j * kTilePixels + p);
-            T* rp = rest + j * kTilePixels + p;
-            const V rj = Load<V>(rp);
-            rg += gj * (f[j] - rj);
-            gf[j] += use ? w * gj : zero;
-            Store(rp, use ? alpha * f[j] + one_minus * rj : rj);
+          V dl_dalpha;
+          if constexpr (kExact) {
+            const V one_minus = T(1) - alpha;
+            const V t_before = t_after / one_minus;
+            const V w = alpha * t_before;
+            for (int64_t j = 0; j < F; ++j) {
+              const V gj = Load<V>(gpix + j * kTilePixels + p);
+              T* rp = rest + j * kTilePixels + p;
+              const V rj = Load<V>(rp);
+              rg += gj * (f[j] - rj);
+              gf[j] += use ? w * gj : zero;
+              Store(rp, use ? alpha * f[j] + one_minus * rj : rj);
+            }
+            dl_dalpha = Load<V>(ga + p) / one_minus + rg * t_before;
+            Store(trans + p, use ? t_before : t_after);
+          } else {
+            // Everything finite: the pixels not blended see alpha = 0, which leaves
+            // their state as it is and adds 0 to the sums.
+            const V au = And(use, alpha);
+            const V inv = T(1) / (T(1) - au);
+            const V t_before = t_after * inv;
+            const V w = au * t_before;
+            for (int64_t j = 0; j < F; ++j) {
+              const V gj = Load<V>(gpix + j * kTilePixels + p);
+              T* rp = rest + j * kTilePixels + p;
+              const V rj = Load<V>(rp);
+              const V d = rj - (kF > 0 ? fv[j] : Bcast<V>(f[j]));
+              rg -= gj * d;
+              gf[j] += w * gj;
+              Store(rp, rj - au * d);
+            }
+            dl_dalpha = Load<V>(ga + p) * inv + rg * t_before;
+            Store(trans + p, t_before);
           }
-          const V dl_dalpha = Load<V>(ga + p) / one_minus + rg * t_before;
-          Store(trans + p, use ? t_before : t_after);
           const M pass = use & (raw <= T(kMaxAlpha));
-          const V dlp = pass ? dl_dalpha * raw : zero;
-          sop += pass ? dl_dalpha * win.gauss : zero;
+          const V dlp = And(pass, dl_dalpha * raw);
+          sop += And(pass, dl_dalpha * win.gauss);
           const V xdlp = win.dx * dlp;
           sx += xdlp;
           sxx += win.dx * xdlp;
@@ -806,16 +956,24 @@ void Backward(int64_t n, int64_t F_, int W, int H, const T* means2d, const T* co
           sy += dy * dlp;
           syy += (dy * dy) * dlp;
         }
-      }
-      if (!AnyLane(any)) continue;
-      const T Sx = HSum(sx), Sy = HSum(sy);
+      };
+      // The state of pixels not blended must stay as it is, also where it is NaN: a splat
+      // or cotangent that is not finite, and every splat in front of it, take the exact path.
+      finite = finite && s.finite;
+      if (finite) undo_windows(std::false_type{});
+      else undo_windows(std::true_type{});
+      const V sums_in[8] = {sx, sy, sxx, sxy, syy, sop, F > 0 ? gf[0] : zero, F > 1 ? gf[1] : zero};
+      T sums[8];
+      HSum8(sums_in, sums);
+      const T Sx = sums[0], Sy = sums[1];
       slot[0] = s.a * Sx + s.b * Sy;
       slot[1] = s.c * Sy + s.b * Sx;
-      slot[2] = T(-0.5) * HSum(sxx);
-      slot[3] = -HSum(sxy);
-      slot[4] = T(-0.5) * HSum(syy);
-      slot[5] = HSum(sop);
-      for (int64_t j = 0; j < F; ++j) slot[6 + j] = HSum(gf[j]);
+      slot[2] = T(-0.5) * sums[2];
+      slot[3] = -sums[3];
+      slot[4] = T(-0.5) * sums[4];
+      slot[5] = sums[5];
+      for (int64_t j = 0; j < std::min<int64_t>(F, 2); ++j) slot[6 + j] = sums[6 + j];
+      for (int64_t j = 2; j < F; ++j) slot[6 + j] = HSum(gf[j]);
     }
   });
 
@@ -882,6 +1040,7 @@ void Jvp(int64_t n, int64_t F_, int64_t K, int W, int H, const T* means2d, const
   // tile loop reads one block.
   const int64_t S = 6 + F;
   T* coef = GrowAs<T>(scratch->slots, static_cast<size_t>(n * K * S));
+  unsigned char* coef_finite = Grow(scratch->flags, n);  // and the features
   const int64_t chunk = 4096;
   pool.For((n + chunk - 1) / chunk, [&](int, int64_t c) {
     for (int64_t i = c * chunk; i < std::min(n, (c + 1) * chunk); ++i) {
@@ -900,6 +1059,7 @@ void Jvp(int64_t n, int64_t F_, int64_t K, int W, int H, const T* means2d, const
         q[5] = t_opac[kg];
         for (int64_t j = 0; j < F; ++j) q[6 + j] = t_feats[kg * F + j];
       }
+      coef_finite[g] = AllFinite(coef + static_cast<int64_t>(g) * K * S, K * S) && AllFinite(feats + g * F, F);
     }
   });
 
@@ -913,7 +1073,6 @@ void Jvp(int64_t n, int64_t F_, int64_t K, int W, int H, const T* means2d, const
     const int tx = static_cast<int>(tile % tiles_x), ty = static_cast<int>(tile / tiles_x);
     const int x0 = tx * kTile, y0 = ty * kTile;
     const int x1 = std::min(x0 + kTile, W) - 1, y1 = std::min(y0 + kTile, H) - 1;
-    const V zero = {};
     alignas(64) T trans[kTilePixels];
     alignas(64) MI last_k[kTilePixels];
     std::fill(trans, trans + kTilePixels, T(1));
@@ -926,48 +1085,90 @@ void Jvp(int64_t n, int64_t F_, int64_t K, int W, int H, const T* means2d, const
         max_last = std::max(max_last, l);
       }
     const int64_t begin = lists.offsets[tile];
+    // Per window of the current splat, what the K tangents share: the monomials of
+    // d power weighted by rm = o G (0 where the clamp is active or the pixel not blended),
+    // gm = G likewise, and alpha, T, alpha T, 1 - alpha of the blended pixels (0, 0, 0, 1
+    // elsewhere).
+    struct Shared {
+      V rxx, ryy, rxy, rx, ry, gm, tb, al, om, w;
+      M use;
+    };
+    alignas(64) Shared sh[WindowList<T>::kMax];
+    int32_t shp[WindowList<T>::kMax];
+    WindowList<T> wl;
+    bool finite = true;  // of the tile state; see the backward
     for (int32_t kk = 0; kk < max_last; ++kk) {
       const int32_t g = lists.ids[begin + kk];
       const Splat<T> s = ClipToTile(splats[g], x0, y0, x1, y1);
       if (!s.live) continue;
+      const int nw = BuildWindows(s, x0, y0, wl);
+      if (nw == 0) continue;
       const T* f = feats + g * F;
       const T* cg = coef + static_cast<int64_t>(g) * K * S;
       const M kth = Bcast<M>(static_cast<MI>(kk));
-      for (int py = s.py0; py <= s.py1; ++py) {
-        int lo, hi, wx[2];
-        if (!s.RowSpan(py, &lo, &hi)) continue;
-        const T dy = T(py) - s.my;
-        for (int v = 0, nw = Windows(lo, hi, x0, wx); v < nw; ++v) {
-          const Window<T> win = EvalWindow(s, dy, wx[v], lo, hi);
-          const int p = (py - y0) * kTile + (wx[v] - x0);
-          // The forward's alpha here (same arithmetic, so the same thresholds), and which
-          // pixels it was blended into.
-          const V raw = s.o * win.gauss;
-          const V alpha = Min<T>(raw, T(kMaxAlpha));
-          const M use = win.span & (kth < Load<M>(last_k + p)) & ~(alpha < T(kMinAlpha));
-          if (!AnyLane(use)) continue;
-          const M pass = use & (raw <= T(kMaxAlpha));  // the clamp's derivative, as in the backward
-          const V gm = pass ? win.gauss : zero, rm = pass ? raw : zero;
-          const V t = Load<V>(trans + p);
-          const V al = use ? alpha : zero, tb = use ? t : zero;
-          const V w = al * tb, dx = win.dx;
-          for (int64_t k = 0; k < K; ++k) {
-            const T* q = cg + k * S;
-            const T A = q[0], Cy = q[2] * dy + q[3], By = (q[1] * dy + q[4]) * dy, dop = q[5];
-            T* dTk = dT + k * kTilePixels + p;
-            const V dal = dop * gm + rm * ((A * dx + Cy) * dx + By);
-            const V dtb = Load<V>(dTk);
-            const V dw = dal * tb + al * dtb;  // d (alpha T)
-            T* dak = dacc + k * F * kTilePixels + p;
-            for (int64_t j = 0; j < F; ++j) {
-              const V d = Load<V>(dak + j * kTilePixels);
-              Store(dak + j * kTilePixels, use ? d + (q[6 + j] * w + f[j] * dw) : d);
-            }
-            Store(dTk, use ? dtb * (T(1) - al) - tb * dal : dtb);
-          }
-          Store(trans + p, use ? tb * (T(1) - al) : t);
-        }
+      V fv[kF > 0 ? kF : 1];
+      for (int j = 0; j < kF; ++j) fv[j] = Bcast<V>(f[j]);
+      finite = finite && s.finite && coef_finite[g];
+      int nb = 0;
+      for (int i = 0; i < nw; ++i) {
+        const Window<T> win = EvalWindow(s, wl, i);
+        const int p = wl.p[i];
+        // The forward's alpha here (same arithmetic, so the same thresholds), and which
+        // pixels it was blended into.
+        const V raw = s.o * win.gauss;
+        const V alpha = Min<T>(raw, T(kMaxAlpha));
+        M use = (kth < Load<M>(last_k + p)) & ~(alpha < T(kMinAlpha));
+        if (!finite) use &= SpanMask(wl, i);
+        if (!AnyLane(use)) continue;
+        const M pass = use & (raw <= T(kMaxAlpha));  // the clamp's derivative, as in the backward
+        const V rm = And(pass, raw), dx = win.dx, dy = Bcast<V>(wl.dy[i]);
+        const V t = Load<V>(trans + p);
+        Shared& b = sh[nb];
+        b.gm = And(pass, win.gauss);
+        b.rx = rm * dx;
+        b.ry = rm * dy;
+        b.rxx = b.rx * dx;
+        b.rxy = b.rx * dy;
+        b.ryy = b.ry * dy;
+        b.al = And(use, alpha);
+        b.tb = And(use, t);
+        b.om = T(1) - b.al;
+        b.w = b.al * b.tb;
+        b.use = use;
+        shp[nb++] = p;
+        Store(trans + p, use ? b.tb * b.om : t);
       }
+      auto push_tangents = [&](auto exact_tag) {
+        constexpr bool kExact = decltype(exact_tag)::value;
+        for (int64_t k = 0; k < K; ++k) {
+          const T* q = cg + k * S;
+          const T qxx = q[0], qyy = q[1], qxy = q[2], qx = q[3], qy = q[4], dop = q[5];
+          V qf[kF > 0 ? kF : 1];  // d features as vectors (kF = 4)
+          for (int j = 0; j < kF; ++j) qf[j] = Bcast<V>(q[6 + j]);
+          T* const dTk = dT + k * kTilePixels;
+          T* const dak = dacc + k * F * kTilePixels;
+          for (int i = 0; i < nb; ++i) {
+            const Shared& b = sh[i];
+            const int p = shp[i];
+            const V dal = dop * b.gm + qxx * b.rxx + qyy * b.ryy + qxy * b.rxy + qx * b.rx + qy * b.ry;
+            const V dtb = Load<V>(dTk + p);
+            const V dw = dal * b.tb + b.al * dtb;  // d (alpha T)
+            T* const dp = dak + p;
+            for (int64_t j = 0; j < F; ++j) {
+              T* dj = dp + j * kTilePixels;
+              const V d = Load<V>(dj);
+              const V nd = (d + (kF > 0 ? qf[j] : Bcast<V>(q[6 + j])) * b.w) + (kF > 0 ? fv[j] : Bcast<V>(f[j])) * dw;
+              Store(dj, kExact ? (b.use ? nd : d) : nd);
+            }
+            const V ndt = dtb * b.om - b.tb * dal;
+            Store(dTk + p, kExact ? (b.use ? ndt : dtb) : ndt);
+          }
+        }
+      };
+      // Finite tangents, features and state: the pixels not blended get dal = dw = w = 0,
+      // which leaves their tangents as they are.
+      if (finite) push_tangents(std::false_type{});
+      else push_tangents(std::true_type{});
     }
     for (int64_t k = 0; k < K; ++k)
       for (int py = y0; py <= y1; ++py)

@@ -8,6 +8,7 @@
 //   python ffi/bench/dump_scene.py /tmp/scene.bin            # bench_render's 640x480, 50k scene
 //   UDGS_NUM_THREADS=1 valgrind --tool=callgrind /tmp/harness /tmp/scene.bin profile
 //   /tmp/harness /tmp/scene.bin time 20                      # wall-clock medians
+//   /tmp/harness /tmp/scene.bin dump /tmp/out.bin             # all outputs, for ffi/bench/compare.py
 //
 // "profile" runs each phase once between callgrind dumps (CALLGRIND_DUMP_STATS_AT), so that
 // `callgrind_annotate callgrind.out.PID.N` gives one instruction count per phase. The same
@@ -108,6 +109,13 @@ int main(int argc, char** argv) {
     CALLGRIND_DUMP_STATS_AT("backward");
     jvp();
     CALLGRIND_DUMP_STATS_AT("jvp");
+  } else if (mode == "dump") {  // every output, raw, for comparing two kernels
+    backward();
+    jvp();
+    FILE* o = fopen(argv[3], "wb");
+    auto put = [&](const auto& v) { fwrite(v.data(), sizeof(v[0]), v.size(), o); };
+    put(out), put(final_t), put(last), put(touched), put(gm), put(gc), put(go), put(gf), put(d_out), put(d_alpha);
+    fclose(o);
   } else {
     const int reps = argc > 3 ? std::atoi(argv[3]) : 20;
     auto timeit = [&](auto&& fn) {
