@@ -255,8 +255,9 @@ struct Lanes<double> {
 
 template <typename Vec, typename E>
 inline Vec Bcast(E e) {
-  Vec v = {};
-  return v + e;
+  using X = std::remove_reference_t<decltype(Vec{}[0])>;
+  const X x = static_cast<X>(e);
+  return Vec{x, x, x, x, x, x, x, x};  // kLanes
 }
 
 template <typename Vec>
@@ -573,9 +574,18 @@ inline Splat<T> ClipToTile(Splat<T> s, int x0, int y0, int x1, int y1) {
 
 template <typename T>
 inline bool AllFinite(const T* v, int64_t count) {
-  bool ok = true;
-  for (int64_t i = 0; i < count; ++i) ok &= std::isfinite(v[i]);
-  return ok;
+  // By the bits, so that it vectorises: finite iff |v| < inf as integers.
+  using U = std::conditional_t<sizeof(T) == 4, uint32_t, uint64_t>;
+  constexpr U kAbs = ~U(0) >> 1;
+  const T inf = std::numeric_limits<T>::infinity();
+  U inf_bits, m = 0;
+  std::memcpy(&inf_bits, &inf, sizeof(U));
+  for (int64_t i = 0; i < count; ++i) {
+    U u;
+    std::memcpy(&u, v + i, sizeof(U));
+    m = std::max<U>(m, u & kAbs);
+  }
+  return m < inf_bits;
 }
 
 // With `feats`, .finite also says that the Gaussian's features are finite.
@@ -612,61 +622,70 @@ Splat<T>* PrepareSplats(int64_t n, const T* means2d, const T* conics, const T* o
 template <typename T>
 struct WindowList {
   static constexpr int kMax = 2 * kTile;
-  int n = 0;
-  int32_t p[kMax];            // first pixel in the tile state (row * 16 + column)
-  int32_t lo[kMax], hi[kMax];  // the span, relative to the window's first pixel
-  T dx0[kMax];                // wx - mx
-  T dy[kMax];
-  T qy[kMax], qyy[kMax];      // log2 e power = (qa dx + qy) dx + qyy
+  // Window i exists where bit i is set: i < 16 the first window of row py0 + i, i >= 16
+  // the second (right) half of row py0 + i - 16 where the span needs both halves.
+  uint32_t bits = 0;
+  alignas(64) int32_t p[kMax];             // first pixel in the tile state (row * 16 + column)
+  alignas(64) int32_t lo[kMax], hi[kMax];  // the span, relative to the window's first pixel
+  alignas(64) T dx0[kMax];                 // wx - mx
+  alignas(64) T dy[kTile];                 // per row
+  alignas(64) T qy[kTile], qyy[kTile];     // log2 e power = (qa dx + qy) dx + qyy
 };
 
+// Bit i set where lane i of the mask is set.
+template <typename M>
+inline uint32_t MaskBits(const M& m) {
+#if defined(__AVX__)
+  if constexpr (sizeof(M) == 32) return static_cast<uint32_t>(_mm256_movemask_ps(reinterpret_cast<__m256>(m)));
+#endif
+  uint32_t bits = 0;
+  for (int i = 0; i < kLanes; ++i) bits |= static_cast<uint32_t>(m[i] != 0) << i;
+  return bits;
+}
+
 template <typename T>
-inline int BuildWindows(const Splat<T>& s, int x0, int y0, WindowList<T>& wl) {
-  alignas(64) T dyr[kTile], qyr[kTile], qyyr[kTile];
-  alignas(64) int32_t lor[kTile], hir[kTile];
+inline uint32_t BuildWindows(const Splat<T>& s, int x0, int y0, WindowList<T>& wl) {
+  using M = typename Lanes<T>::M;
+  using MI = typename Lanes<T>::MI;
+  alignas(64) MI first[kTile], second[kTile];
   const int rows = s.py1 - s.py0 + 1;
   const T bb = s.b * s.b, px0m = T(s.px0) - 1, px1p = T(s.px1) + 1;
+  const int xr = x0 + kLanes;  // the right half
+  const T dxr = T(xr) - s.mx;
+  uint32_t bits = 0;
   // Blocks of 8 rows of a fixed trip count, so that they compile to whole vectors; rows
-  // past py1 are unused.
-  for (int r0 = 0; r0 < rows; r0 += kLanes)
-  for (int r = r0; r < r0 + kLanes; ++r) {
-    const T dy = T(s.py0 + r) - s.my;
-    const T disc = bb * dy * dy - s.a * (s.c * dy * dy - s.k2);
-    const T root = std::sqrt(disc >= T(0) ? disc : T(0)), centre = -s.b * dy;
-    const T xl = s.mx + (centre - root) * s.inv_a - T(0.01), xh = s.mx + (centre + root) * s.inv_a + T(0.01);
-    const T cl = std::ceil(xl), fh = std::floor(xh);
-    const int32_t l = static_cast<int32_t>(cl < px0m ? px0m : cl);  // std::max / std::min
-    const int32_t h = static_cast<int32_t>(px1p < fh ? px1p : fh);
-    const bool ok = disc >= T(0);
-    lor[r] = std::max(s.px0, l);
-    hir[r] = ok ? std::min(s.px1, h) : s.px0 - 1;
-    dyr[r] = dy;
-    qyr[r] = s.qb * dy;
-    qyyr[r] = s.qc * dy * dy;
-  }
-  int n = 0;
-  auto emit = [&](int r, int wx, int l, int h) {
-    wl.p[n] = (s.py0 + r - y0) * kTile + (wx - x0);
-    wl.lo[n] = l - wx;
-    wl.hi[n] = h - wx;
-    wl.dx0[n] = T(wx) - s.mx;
-    wl.dy[n] = dyr[r];
-    wl.qy[n] = qyr[r];
-    wl.qyy[n] = qyyr[r];
-    ++n;
-  };
-  for (int r = 0; r < rows; ++r) {
-    const int l = lor[r], h = hir[r];
-    if (l > h) continue;
-    if (h - l < kLanes) {
-      emit(r, std::min(l, x0 + kTile - kLanes), l, h);
-    } else {
-      emit(r, x0, l, h);
-      emit(r, x0 + kLanes, l, h);
+  // past py1 get no window.
+  for (int r0 = 0; r0 < rows; r0 += kLanes) {
+    for (int r = r0; r < r0 + kLanes; ++r) {
+      const T dy = T(s.py0 + r) - s.my;
+      const T disc = bb * dy * dy - s.a * (s.c * dy * dy - s.k2);
+      const T root = std::sqrt(disc >= T(0) ? disc : T(0)), centre = -s.b * dy;
+      const T xl = s.mx + (centre - root) * s.inv_a - T(0.01), xh = s.mx + (centre + root) * s.inv_a + T(0.01);
+      const T cl = std::ceil(xl), fh = std::floor(xh);
+      const int32_t l = std::max(s.px0, static_cast<int32_t>(cl < px0m ? px0m : cl));  // std::max / std::min
+      const int32_t h = std::min(s.px1, static_cast<int32_t>(px1p < fh ? px1p : fh));
+      const bool valid = disc >= T(0) && l <= h && r < rows;
+      const bool wide = h - l >= kLanes;
+      const int32_t wx = wide ? x0 : std::min(l, x0 + kTile - kLanes);
+      const int32_t row = (s.py0 + r - y0) * kTile - x0;
+      wl.p[r] = row + wx;
+      wl.p[kTile + r] = row + xr;
+      wl.lo[r] = l - wx;
+      wl.hi[r] = h - wx;
+      wl.lo[kTile + r] = l - xr;
+      wl.hi[kTile + r] = h - xr;
+      wl.dx0[r] = T(wx) - s.mx;
+      wl.dx0[kTile + r] = dxr;
+      wl.dy[r] = dy;
+      wl.qy[r] = s.qb * dy;
+      wl.qyy[r] = s.qc * dy * dy;
+      first[r] = valid ? MI(-1) : MI(0);
+      second[r] = valid && wide ? MI(-1) : MI(0);
     }
+    bits |= MaskBits(Load<M>(first + r0)) << r0 | MaskBits(Load<M>(second + r0)) << (kTile + r0);
   }
-  wl.n = n;
-  return n;
+  wl.bits = bits;
+  return bits;
 }
 
 // One window of a splat: dx of its pixels (lane i is pixel wx + i) and exp(power)
@@ -681,8 +700,9 @@ template <typename T>
 inline Window<T> EvalWindow(const Splat<T>& s, const WindowList<T>& wl, int i) {
   using V = typename Lanes<T>::V;
   Window<T> w;
+  const int r = i % kTile;
   w.dx = LaneIndex<V>() + wl.dx0[i];
-  const V y = (s.qa * w.dx + wl.qy[i]) * w.dx + wl.qyy[i];
+  const V y = (s.qa * w.dx + wl.qy[r]) * w.dx + wl.qyy[r];
   w.gauss = Exp2NonPositive(y);
   return w;
 }
@@ -753,8 +773,8 @@ void Forward(int64_t n, int64_t F_, int W, int H, const T* means2d, const T* con
       const int32_t g = lists.ids[k];
       const Splat<T> s = ClipToTile(splats[g], x0, y0, x1, y1);
       if (!s.live) continue;
-      const int nw = BuildWindows(s, x0, y0, wl);
-      if (nw == 0) continue;
+      const uint32_t windows = BuildWindows(s, x0, y0, wl);
+      if (!windows) continue;
       const T* f = feats + g * F;
       const M kth = Bcast<M>(static_cast<MI>(k - begin + 1));
       M hits = {};  // lane counts (masks are -1), summed once per splat
@@ -763,7 +783,8 @@ void Forward(int64_t n, int64_t F_, int W, int H, const T* means2d, const T* con
       for (int j = 0; j < kF; ++j) fv[j] = Bcast<V>(f[j]);
       auto blend_windows = [&](auto exact_tag) {
         constexpr bool kExact = decltype(exact_tag)::value;
-        for (int i = 0; i < nw; ++i) {
+        for (uint32_t m = windows; m; m &= m - 1) {
+          const int i = __builtin_ctz(m);
           const Window<T> win = EvalWindow(s, wl, i);
           const int p = wl.p[i];
           const V alpha = Min<T>(s.o * win.gauss, T(kMaxAlpha));
@@ -892,8 +913,8 @@ void Backward(int64_t n, int64_t F_, int W, int H, const T* means2d, const T* co
       const Splat<T> s = ClipToTile(splats[g], x0, y0, x1, y1);
       std::fill(slot, slot + stride, T(0));
       if (!s.live) continue;
-      const int nw = BuildWindows(s, x0, y0, wl);
-      if (nw == 0) continue;
+      const uint32_t windows = BuildWindows(s, x0, y0, wl);
+      if (!windows) continue;
       const T* f = feats + g * F;
       V sx = zero, sy = zero, sxx = zero, sxy = zero, syy = zero, sop = zero;
       for (int64_t j = 0; j < F; ++j) gf[j] = zero;
@@ -902,10 +923,11 @@ void Backward(int64_t n, int64_t F_, int W, int H, const T* means2d, const T* co
       for (int j = 0; j < kF; ++j) fv[j] = Bcast<V>(f[j]);
       auto undo_windows = [&](auto exact_tag) {
         constexpr bool kExact = decltype(exact_tag)::value;
-        for (int i = 0; i < nw; ++i) {
+        for (uint32_t m = windows; m; m &= m - 1) {
+          const int i = __builtin_ctz(m);
           const Window<T> win = EvalWindow(s, wl, i);
           const int p = wl.p[i];
-          const T dy = wl.dy[i];
+          const T dy = wl.dy[i % kTile];
           const V raw = s.o * win.gauss;
           const V alpha = Min<T>(raw, T(kMaxAlpha));
           M use = (kth < Load<M>(last_k + p)) & ~(alpha < T(kMinAlpha));
@@ -1101,8 +1123,8 @@ void Jvp(int64_t n, int64_t F_, int64_t K, int W, int H, const T* means2d, const
       const int32_t g = lists.ids[begin + kk];
       const Splat<T> s = ClipToTile(splats[g], x0, y0, x1, y1);
       if (!s.live) continue;
-      const int nw = BuildWindows(s, x0, y0, wl);
-      if (nw == 0) continue;
+      const uint32_t windows = BuildWindows(s, x0, y0, wl);
+      if (!windows) continue;
       const T* f = feats + g * F;
       const T* cg = coef + static_cast<int64_t>(g) * K * S;
       const M kth = Bcast<M>(static_cast<MI>(kk));
@@ -1110,7 +1132,8 @@ void Jvp(int64_t n, int64_t F_, int64_t K, int W, int H, const T* means2d, const
       for (int j = 0; j < kF; ++j) fv[j] = Bcast<V>(f[j]);
       finite = finite && s.finite && coef_finite[g];
       int nb = 0;
-      for (int i = 0; i < nw; ++i) {
+      for (uint32_t m = windows; m; m &= m - 1) {
+        const int i = __builtin_ctz(m);
         const Window<T> win = EvalWindow(s, wl, i);
         const int p = wl.p[i];
         // The forward's alpha here (same arithmetic, so the same thresholds), and which
@@ -1121,7 +1144,7 @@ void Jvp(int64_t n, int64_t F_, int64_t K, int W, int H, const T* means2d, const
         if (!finite) use &= SpanMask(wl, i);
         if (!AnyLane(use)) continue;
         const M pass = use & (raw <= T(kMaxAlpha));  // the clamp's derivative, as in the backward
-        const V rm = And(pass, raw), dx = win.dx, dy = Bcast<V>(wl.dy[i]);
+        const V rm = And(pass, raw), dx = win.dx, dy = Bcast<V>(wl.dy[i % kTile]);
         const V t = Load<V>(trans + p);
         Shared& b = sh[nb];
         b.gm = And(pass, win.gauss);
