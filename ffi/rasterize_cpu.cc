@@ -588,16 +588,20 @@ inline bool AllFinite(const T* v, int64_t count) {
   return m < inf_bits;
 }
 
+// The splats of (at least) the Gaussians in the tile lists: all those that touch a tile,
+// in index order (sequential reads and writes; the depth order is random in memory).
 // With `feats`, .finite also says that the Gaussian's features are finite.
 template <typename T>
-Splat<T>* PrepareSplats(int64_t n, const T* means2d, const T* conics, const T* opac, const int32_t* order, int W,
+Splat<T>* PrepareSplats(int64_t n, const T* means2d, const T* conics, const T* opac, const int32_t* rects, int W,
                         int H, Scratch& scratch, const Pool& pool, const T* feats = nullptr, int64_t F = 0) {
-  Splat<T>* splats = GrowAs<Splat<T>>(scratch.splats, n);
+  static_assert(sizeof(Splat<float>) == 64);  // one cache line (aligned below)
+  unsigned char* raw = Grow(scratch.splats, n * sizeof(Splat<T>) + 64);
+  Splat<T>* splats = reinterpret_cast<Splat<T>*>((reinterpret_cast<uintptr_t>(raw) + 63) & ~uintptr_t(63));
+  const int tiles_x = (W + kTile - 1) / kTile, tiles_y = (H + kTile - 1) / kTile;
   const int64_t chunk = 8192;
   pool.For((n + chunk - 1) / chunk, [&](int, int64_t c) {
-    for (int64_t k = c * chunk; k < std::min(n, (c + 1) * chunk); ++k) {
-      const int32_t g = order[k];
-      if (g < 0) break;  // the order is -1 padded at the end
+    for (int64_t g = c * chunk; g < std::min(n, (c + 1) * chunk); ++g) {
+      if (ClampedRect(rects, g, tiles_x, tiles_y).empty()) continue;
       splats[g] = PrepareSplat(means2d, conics, opac, g, W, H);
       if (feats) splats[g].finite = splats[g].finite && AllFinite(feats + g * F, F);
     }
@@ -748,7 +752,7 @@ void Forward(int64_t n, int64_t F_, int W, int H, const T* means2d, const T* con
   scratch->tile.resize(std::max<size_t>(scratch->tile.size(), pool.threads()));
   DepthOrder<T>(n, depths, rects, tiles_x, tiles_y, order, &*scratch);
   const TileLists lists = BuildTileLists(order, n, rects, tiles_x, tiles_y, *scratch, false);
-  const Splat<T>* splats = PrepareSplats(n, means2d, conics, opac, order, W, H, *scratch, pool, feats, F);
+  const Splat<T>* splats = PrepareSplats(n, means2d, conics, opac, rects, W, H, *scratch, pool, feats, F);
   std::fill(n_touched, n_touched + n, 0);
 
   const int64_t tiles = static_cast<int64_t>(tiles_x) * tiles_y;
@@ -771,6 +775,11 @@ void Forward(int64_t n, int64_t F_, int W, int H, const T* means2d, const T* con
     const int64_t begin = lists.offsets[tile], end = lists.offsets[tile + 1];
     for (int64_t k = begin; k < end && ndone < npix; ++k) {
       const int32_t g = lists.ids[k];
+      if (k + 1 < end) {  // the next splat's data, random in memory
+        const int32_t gn = lists.ids[k + 1];
+        __builtin_prefetch(splats + gn);
+        __builtin_prefetch(feats + gn * F);
+      }
       const Splat<T> s = ClipToTile(splats[g], x0, y0, x1, y1);
       if (!s.live) continue;
       const uint32_t windows = BuildWindows(s, x0, y0, wl);
@@ -861,7 +870,7 @@ void Backward(int64_t n, int64_t F_, int W, int H, const T* means2d, const T* co
   ScratchLease scratch;
   scratch->tile.resize(std::max<size_t>(scratch->tile.size(), pool.threads()));
   const TileLists lists = BuildTileLists(order, n, rects, tiles_x, tiles_y, *scratch, true);
-  const Splat<T>* splats = PrepareSplats(n, means2d, conics, opac, order, W, H, *scratch, pool, feats, F);
+  const Splat<T>* splats = PrepareSplats(n, means2d, conics, opac, rects, W, H, *scratch, pool, feats, F);
   const int64_t tiles = static_cast<int64_t>(tiles_x) * tiles_y;
   const int64_t stride = 6 + F;  // mx, my, a, b, c, o, feats...
   T* slots = GrowAs<T>(scratch->slots, static_cast<size_t>(lists.offsets[tiles] * stride));
@@ -910,6 +919,11 @@ void Backward(int64_t n, int64_t F_, int W, int H, const T* means2d, const T* co
     for (int64_t kk = max_last - 1; kk >= 0; --kk) {
       T* slot = tslots + kk * stride;
       const int32_t g = lists.ids[begin + kk];
+      if (kk > 0) {  // the next splat's data, random in memory
+        const int32_t gn = lists.ids[begin + kk - 1];
+        __builtin_prefetch(splats + gn);
+        __builtin_prefetch(feats + gn * F);
+      }
       const Splat<T> s = ClipToTile(splats[g], x0, y0, x1, y1);
       std::fill(slot, slot + stride, T(0));
       if (!s.live) continue;
@@ -1054,7 +1068,7 @@ void Jvp(int64_t n, int64_t F_, int64_t K, int W, int H, const T* means2d, const
   ScratchLease scratch;
   scratch->tile.resize(std::max<size_t>(scratch->tile.size(), pool.threads()));
   const TileLists lists = BuildTileLists(order, n, rects, tiles_x, tiles_y, *scratch, false);
-  const Splat<T>* splats = PrepareSplats(n, means2d, conics, opac, order, W, H, *scratch, pool);
+  const Splat<T>* splats = PrepareSplats(n, means2d, conics, opac, rects, W, H, *scratch, pool);
 
   // Per Gaussian and tangent, d power as a polynomial in (dx, dy):
   //   d power = A dx^2 + B dy^2 + C dx dy + D dx + E dy,
@@ -1065,9 +1079,8 @@ void Jvp(int64_t n, int64_t F_, int64_t K, int W, int H, const T* means2d, const
   unsigned char* coef_finite = Grow(scratch->flags, n);  // and the features
   const int64_t chunk = 4096;
   pool.For((n + chunk - 1) / chunk, [&](int, int64_t c) {
-    for (int64_t i = c * chunk; i < std::min(n, (c + 1) * chunk); ++i) {
-      const int32_t g = order[i];
-      if (g < 0) break;
+    for (int64_t g = c * chunk; g < std::min(n, (c + 1) * chunk); ++g) {  // index order, see PrepareSplats
+      if (ClampedRect(rects, g, tiles_x, tiles_y).empty()) continue;
       const T a = conics[3 * g], b = conics[3 * g + 1], cc = conics[3 * g + 2];
       for (int64_t k = 0; k < K; ++k) {
         const int64_t kg = k * n + g;
@@ -1121,6 +1134,13 @@ void Jvp(int64_t n, int64_t F_, int64_t K, int W, int H, const T* means2d, const
     bool finite = true;  // of the tile state; see the backward
     for (int32_t kk = 0; kk < max_last; ++kk) {
       const int32_t g = lists.ids[begin + kk];
+      if (kk + 1 < max_last) {  // the next splat's data, random in memory (K S numbers)
+        const int32_t gn = lists.ids[begin + kk + 1];
+        __builtin_prefetch(splats + gn);
+        __builtin_prefetch(feats + gn * F);
+        const char* cn = reinterpret_cast<const char*>(coef + static_cast<int64_t>(gn) * K * S);
+        for (int64_t b = 0; b < K * S * int64_t(sizeof(T)); b += 64) __builtin_prefetch(cn + b);
+      }
       const Splat<T> s = ClipToTile(splats[g], x0, y0, x1, y1);
       if (!s.live) continue;
       const uint32_t windows = BuildWindows(s, x0, y0, wl);

@@ -99,7 +99,8 @@ int main(int argc, char** argv) {
     udgs::Scratch scratch;
     auto lists = udgs::BuildTileLists(order.data(), n, rects.data(), tiles_x, tiles_y, scratch, false);
     CALLGRIND_DUMP_STATS_AT("binning");
-    udgs::PrepareSplats(n, means2d.data(), conics.data(), opac.data(), order.data(), W, H, scratch, udgs::Pool());
+    udgs::PrepareSplats(n, means2d.data(), conics.data(), opac.data(), rects.data(), W, H, scratch, udgs::Pool(),
+                        feats.data(), F);
     CALLGRIND_DUMP_STATS_AT("prepare");
     printf("intersections %ld\n", long(lists.offsets[tiles_x * tiles_y]));
 #endif
