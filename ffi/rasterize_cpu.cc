@@ -179,6 +179,7 @@ struct Scratch {
   std::vector<unsigned char> slots;   // backward: T[intersections][6 + F]; JVP: T[n][K][6 + F]
   std::vector<std::vector<unsigned char>> tile;  // per worker tile state (generic F, JVP)
   std::vector<unsigned char> flags;   // JVP: per Gaussian, whether its tangents are finite
+  std::vector<int32_t> rects;         // tile lists: the clamped rectangles in depth order
 };
 
 class ScratchLease {
@@ -478,8 +479,13 @@ TileLists BuildTileLists(const int32_t* order, int64_t n, const int32_t* rects, 
   std::fill(offsets, offsets + tiles + 1, 0);
   int64_t m = 0;
   while (m < n && order[m] >= 0) ++m;
+  // The rectangles in depth order, for the second pass: the reads by order are random.
+  Rect* sorted = reinterpret_cast<Rect*>(Grow(s.rects, 4 * m));
+  static_assert(sizeof(Rect) == 4 * sizeof(int32_t));
+  constexpr int64_t kAhead = 16;
   for (int64_t k = 0; k < m; ++k) {
-    Rect r = ClampedRect(rects, order[k], tiles_x, tiles_y);
+    if (k + kAhead < m) __builtin_prefetch(rects + 4 * static_cast<int64_t>(order[k + kAhead]));
+    const Rect r = sorted[k] = ClampedRect(rects, order[k], tiles_x, tiles_y);
     for (int ty = r.y0; ty < r.y1; ++ty)
       for (int tx = r.x0; tx < r.x1; ++tx) ++offsets[static_cast<int64_t>(ty) * tiles_x + tx + 1];
   }
@@ -493,7 +499,7 @@ TileLists BuildTileLists(const int32_t* order, int64_t n, const int32_t* rects, 
   int64_t j = 0;
   for (int64_t k = 0; k < m; ++k) {
     const int32_t g = order[k];
-    Rect r = ClampedRect(rects, g, tiles_x, tiles_y);
+    const Rect r = sorted[k];
     if (gstart) gstart[k] = j;
     for (int ty = r.y0; ty < r.y1; ++ty)
       for (int tx = r.x0; tx < r.x1; ++tx) {
