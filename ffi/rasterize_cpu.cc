@@ -638,7 +638,7 @@ struct WindowList {
   alignas(64) int32_t p[kMax];             // first pixel in the tile state (row * 16 + column)
   alignas(64) int32_t lo[kMax], hi[kMax];  // the span, relative to the window's first pixel
   alignas(64) T dx0[kMax];                 // wx - mx
-  alignas(64) T dy[kTile];                 // per row
+  alignas(64) T dy[kTile], dyy[kTile];     // per row: dy, dy^2
   alignas(64) T qy[kTile], qyy[kTile];     // log2 e power = (qa dx + qy) dx + qyy
 };
 
@@ -687,6 +687,7 @@ inline uint32_t BuildWindows(const Splat<T>& s, int x0, int y0, WindowList<T>& w
       wl.dx0[r] = T(wx) - s.mx;
       wl.dx0[kTile + r] = dxr;
       wl.dy[r] = dy;
+      wl.dyy[r] = dy * dy;
       wl.qy[r] = s.qb * dy;
       wl.qyy[r] = s.qc * dy * dy;
       first[r] = valid ? MI(-1) : MI(0);
@@ -861,7 +862,8 @@ void Forward(int64_t n, int64_t F_, int W, int H, const T* means2d, const T* con
 // few live values: with dlp = dL/dpower = dL/dalpha * raw (0 where the 0.99 clamp is active),
 //   d a = -1/2 sum dx^2 dlp,  d b = -sum dx dy dlp,  d c = -1/2 sum dy^2 dlp,
 //   d mx = a sum dx dlp + b sum dy dlp,  d my = c sum dy dlp + b sum dx dlp,
-// summed over lanes once per (tile, Gaussian) into that pair's slot.
+// summed over lanes once per (tile, Gaussian) into that pair's slot. The lanes carry
+// u = dlp / o = dL/dalpha G (dL/do = sum u), the factor o is applied to the lane sums.
 
 template <typename T, int kF>
 void Backward(int64_t n, int64_t F_, int W, int H, const T* means2d, const T* conics, const T* opac,
@@ -947,7 +949,8 @@ void Backward(int64_t n, int64_t F_, int W, int H, const T* means2d, const T* co
           const int i = __builtin_ctz(m);
           const Window<T> win = EvalWindow(s, wl, i);
           const int p = wl.p[i];
-          const T dy = wl.dy[i % kTile];
+          const int r = i % kTile;
+          const T dy = wl.dy[r];
           const V raw = s.o * win.gauss;
           const V alpha = Min<T>(raw, T(kMaxAlpha));
           M use = (kth < Load<M>(last_k + p)) & ~(alpha < T(kMinAlpha));
@@ -988,15 +991,16 @@ void Backward(int64_t n, int64_t F_, int W, int H, const T* means2d, const T* co
             dl_dalpha = Load<V>(ga + p) * inv + rg * t_before;
             Store(trans + p, t_before);
           }
+          // u = dL/dalpha G where the clamp is not active: dL/do = sum u, dlp = o u.
           const M pass = use & (raw <= T(kMaxAlpha));
-          const V dlp = And(pass, dl_dalpha * raw);
-          sop += And(pass, dl_dalpha * win.gauss);
-          const V xdlp = win.dx * dlp;
-          sx += xdlp;
-          sxx += win.dx * xdlp;
-          sxy += dy * xdlp;
-          sy += dy * dlp;
-          syy += (dy * dy) * dlp;
+          const V u = And(pass, dl_dalpha * win.gauss);
+          sop += u;
+          const V xu = win.dx * u;
+          sx += xu;
+          sxx += win.dx * xu;
+          sxy += dy * xu;
+          sy += dy * u;
+          syy += wl.dyy[r] * u;
         }
       };
       // The state of pixels not blended must stay as it is, also where it is NaN: a splat
@@ -1007,12 +1011,12 @@ void Backward(int64_t n, int64_t F_, int W, int H, const T* means2d, const T* co
       const V sums_in[8] = {sx, sy, sxx, sxy, syy, sop, F > 0 ? gf[0] : zero, F > 1 ? gf[1] : zero};
       T sums[8];
       HSum8(sums_in, sums);
-      const T Sx = sums[0], Sy = sums[1];
+      const T Sx = s.o * sums[0], Sy = s.o * sums[1];  // the sums of dlp dx, dlp dy
       slot[0] = s.a * Sx + s.b * Sy;
       slot[1] = s.c * Sy + s.b * Sx;
-      slot[2] = T(-0.5) * sums[2];
-      slot[3] = -sums[3];
-      slot[4] = T(-0.5) * sums[4];
+      slot[2] = T(-0.5) * (s.o * sums[2]);
+      slot[3] = -(s.o * sums[3]);
+      slot[4] = T(-0.5) * (s.o * sums[4]);
       slot[5] = sums[5];
       for (int64_t j = 0; j < std::min<int64_t>(F, 2); ++j) slot[6 + j] = sums[6 + j];
       for (int64_t j = 2; j < F; ++j) slot[6 + j] = HSum(gf[j]);
