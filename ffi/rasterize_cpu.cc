@@ -320,6 +320,29 @@ inline void HSum8(const Vec* v, E* out) {
 #endif
 }
 
+// Copies 16 floats (64 bytes) from src to a 64-byte aligned dst past the caches where the
+// CPU has streaming stores: the outputs are written once, several MB of them, and a
+// normal store first reads each line. The writer fences (StreamFence) before it is done.
+template <typename E>
+inline void StreamLine(E* dst, const E* src) {
+#if defined(__AVX__)
+  if constexpr (sizeof(E) == 4) {  // float or int32, as bits
+    float* d = reinterpret_cast<float*>(dst);
+    const float* s = reinterpret_cast<const float*>(src);
+    _mm256_stream_ps(d, _mm256_load_ps(s));
+    _mm256_stream_ps(d + 8, _mm256_load_ps(s + 8));
+    return;
+  }
+#endif
+  std::memcpy(dst, src, 64);
+}
+
+inline void StreamFence() {
+#if defined(__AVX__)
+  _mm_sfence();
+#endif
+}
+
 template <typename Vec>
 inline bool AnyLane(Vec m) {
 #if defined(__AVX__)
@@ -1223,14 +1246,33 @@ void Jvp(int64_t n, int64_t F_, int64_t K, int W, int H, const T* means2d, const
       if (finite) push_tangents(std::false_type{});
       else push_tangents(std::true_type{});
     }
+    // Whole tile rows of float outputs, 64-byte aligned (W a multiple of 16), by streaming
+    // stores (K (F + 1) MB-sized planes, written once); the rest pixel by pixel.
+    const bool stream = std::is_same_v<T, float> && kF == 4 && x1 - x0 + 1 == kTile &&
+                        (reinterpret_cast<uintptr_t>(d_out) % 64) == 0 && (reinterpret_cast<uintptr_t>(d_alpha) % 64) == 0 &&
+                        W % kTile == 0 && HW % kTile == 0;
     for (int64_t k = 0; k < K; ++k)
-      for (int py = y0; py <= y1; ++py)
+      for (int py = y0; py <= y1; ++py) {
+        if (stream) {
+          const int p = (py - y0) * kTile;
+          const int64_t o = k * HW + static_cast<int64_t>(py) * W + x0;
+          alignas(64) T row[kTile * (kF > 0 ? kF : 1)], da[kTile];
+          for (int i = 0; i < kTile; ++i) {
+            da[i] = -dT[k * kTilePixels + p + i];
+            for (int j = 0; j < kF; ++j) row[i * kF + j] = dacc[(k * F + j) * kTilePixels + p + i];
+          }
+          StreamLine(d_alpha + o, da);
+          for (int c = 0; c < kF; ++c) StreamLine(d_out + o * F + c * kTile, row + c * kTile);
+          continue;
+        }
         for (int px = x0; px <= x1; ++px) {
           const int p = (py - y0) * kTile + (px - x0);
           const int64_t o = k * HW + static_cast<int64_t>(py) * W + px;
           d_alpha[o] = -dT[k * kTilePixels + p];
           for (int64_t j = 0; j < F; ++j) d_out[o * F + j] = dacc[(k * F + j) * kTilePixels + p];
         }
+      }
+    if (stream) StreamFence();
   });
 }
 

@@ -38,6 +38,18 @@ std::vector<T> Read(FILE* fh, size_t count) {
   return v;
 }
 
+template <typename X>
+struct AlignedAlloc {
+  using value_type = X;
+  AlignedAlloc() = default;
+  template <typename Y>
+  AlignedAlloc(const AlignedAlloc<Y>&) {}
+  X* allocate(size_t k) { return static_cast<X*>(std::aligned_alloc(64, (k * sizeof(X) + 63) / 64 * 64)); }
+  void deallocate(X* p, size_t) { std::free(p); }
+  bool operator==(const AlignedAlloc&) const { return true; }
+  bool operator!=(const AlignedAlloc&) const { return false; }
+};
+
 double Median(std::vector<double> v) {
   std::sort(v.begin(), v.end());
   return v[v.size() / 2];
@@ -64,8 +76,9 @@ int main(int argc, char** argv) {
        t_f = Read<float>(fh, K * n * F);
   fclose(fh);
 
-  std::vector<float> out(HW * F), final_t(HW), gm(2 * n), gc(3 * n), go(n), gf(F * n), d_out(K * HW * F),
-      d_alpha(K * HW);
+  // 64-byte aligned outputs, as XLA's buffers.
+  std::vector<float, AlignedAlloc<float>> out(HW * F), final_t(HW), gm(2 * n), gc(3 * n), go(n), gf(F * n),
+      d_out(K * HW * F), d_alpha(K * HW);
   std::vector<int32_t> last(HW), touched(n), order(n);
   auto forward = [&] {
     udgs::Forward<float, 4>(n, F, W, H, means2d.data(), conics.data(), opac.data(), feats.data(), depths.data(),
