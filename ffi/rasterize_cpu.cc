@@ -927,22 +927,21 @@ void Backward(int64_t n, int64_t F_, int W, int H, const T* means2d, const T* co
     std::fill(rest, rest + 2 * F * kTilePixels, T(0));
     int32_t max_last = 0;
     bool finite = true;  // of the tile state; see `exact` below
-    for (int py = y0; py <= y1; ++py)
-      for (int px = x0; px <= x1; ++px) {
-        const int p = (py - y0) * kTile + (px - x0);
-        const int64_t o = static_cast<int64_t>(py) * W + px;
-        trans[p] = final_t[o];
+    const int np = x1 - x0 + 1;
+    for (int py = y0; py <= y1; ++py) {
+      const int p = (py - y0) * kTile;
+      const int64_t o = static_cast<int64_t>(py) * W + x0;
+      for (int i = 0; i < np; ++i) {
+        trans[p + i] = final_t[o + i];
         // dL/dalpha_i through T_final = prod (1 - alpha_j) is g_alpha T_final / (1 - alpha_i):
         // the numerator is constant along the list.
-        ga[p] = g_alpha[o] * final_t[o];
-        finite &= std::isfinite(ga[p]) & std::isfinite(trans[p]);
-        last_k[p] = static_cast<MI>(last[o]);
-        max_last = std::max(max_last, last[o]);
-        for (int64_t j = 0; j < F; ++j) {
-          gpix[j * kTilePixels + p] = g_out[o * F + j];
-          finite &= std::isfinite(g_out[o * F + j]);
-        }
+        ga[p + i] = g_alpha[o + i] * final_t[o + i];
+        last_k[p + i] = static_cast<MI>(last[o + i]);
+        max_last = std::max(max_last, last[o + i]);
+        for (int64_t j = 0; j < F; ++j) gpix[j * kTilePixels + p + i] = g_out[(o + i) * F + j];
       }
+      finite = finite && AllFinite(trans + p, np) && AllFinite(ga + p, np) && AllFinite(g_out + o * F, np * F);
+    }
     const int64_t begin = lists.offsets[tile], count = lists.offsets[tile + 1] - begin;
     T* tslots = slots + begin * stride;
     std::fill(tslots + max_last * stride, tslots + count * stride, T(0));  // behind every pixel's last
