@@ -617,6 +617,7 @@ inline bool AllFinite(const T* v, int64_t count) {
   return m < inf_bits;
 }
 
+#define UDGS_PREPARE_SPLATS_BY_RECTS 1  // this signature, for ffi/bench/harness.cc
 // The splats of (at least) the Gaussians in the tile lists: all those that touch a tile,
 // in index order (sequential reads and writes; the depth order is random in memory).
 // With `feats`, .finite also says that the Gaussian's features are finite.

@@ -112,8 +112,12 @@ int main(int argc, char** argv) {
     udgs::Scratch scratch;
     auto lists = udgs::BuildTileLists(order.data(), n, rects.data(), tiles_x, tiles_y, scratch, false);
     CALLGRIND_DUMP_STATS_AT("binning");
+#ifdef UDGS_PREPARE_SPLATS_BY_RECTS  // kernels since kernel-speed: all Gaussians with a tile, in index order
     udgs::PrepareSplats(n, means2d.data(), conics.data(), opac.data(), rects.data(), W, H, scratch, udgs::Pool(),
                         feats.data(), F);
+#else
+    udgs::PrepareSplats(n, means2d.data(), conics.data(), opac.data(), order.data(), W, H, scratch, udgs::Pool());
+#endif
     CALLGRIND_DUMP_STATS_AT("prepare");
     printf("intersections %ld\n", long(lists.offsets[tiles_x * tiles_y]));
 #endif
