@@ -806,8 +806,8 @@ void Forward(int64_t n, int64_t F_, int W, int H, const T* means2d, const T* con
     const int64_t begin = lists.offsets[tile], end = lists.offsets[tile + 1];
     for (int64_t k = begin; k < end && ndone < npix; ++k) {
       const int32_t g = lists.ids[k];
-      if (k + 1 < end) {  // the next splat's data, random in memory
-        const int32_t gn = lists.ids[k + 1];
+      if (k + 2 < end) {  // the splat after next's data, random in memory
+        const int32_t gn = lists.ids[k + 2];
         __builtin_prefetch(splats + gn);
         __builtin_prefetch(feats + gn * F);
       }
@@ -950,8 +950,8 @@ void Backward(int64_t n, int64_t F_, int W, int H, const T* means2d, const T* co
     for (int64_t kk = max_last - 1; kk >= 0; --kk) {
       T* slot = tslots + kk * stride;
       const int32_t g = lists.ids[begin + kk];
-      if (kk > 0) {  // the next splat's data, random in memory
-        const int32_t gn = lists.ids[begin + kk - 1];
+      if (kk > 1) {  // the splat after next's data, random in memory
+        const int32_t gn = lists.ids[begin + kk - 2];
         __builtin_prefetch(splats + gn);
         __builtin_prefetch(feats + gn * F);
       }
@@ -1167,8 +1167,8 @@ void Jvp(int64_t n, int64_t F_, int64_t K, int W, int H, const T* means2d, const
     bool finite = true;  // of the tile state; see the backward
     for (int32_t kk = 0; kk < max_last; ++kk) {
       const int32_t g = lists.ids[begin + kk];
-      if (kk + 1 < max_last) {  // the next splat's data, random in memory (K S numbers)
-        const int32_t gn = lists.ids[begin + kk + 1];
+      if (kk + 2 < max_last) {  // the splat after next's data, random in memory (K S numbers)
+        const int32_t gn = lists.ids[begin + kk + 2];
         __builtin_prefetch(splats + gn);
         __builtin_prefetch(feats + gn * F);
         const char* cn = reinterpret_cast<const char*>(coef + static_cast<int64_t>(gn) * K * S);
