@@ -21,17 +21,20 @@
 //
 // Exact culling inside a tile: a pixel can only reach alpha >= 1/255 inside the ellipse
 // d^T conic d <= 2 log(255 o) (alpha = o exp(-d^T conic d / 2)). Each Gaussian is
-// evaluated only on the rows of that ellipse that lie in the tile, and on each row only the
-// pixels of its span (with 0.01 px of slack for rounding) are updated, which gives the
-// same image as evaluating all 256 pixels.
+// evaluated only on the rows of that ellipse that lie in the tile, and on each row only on
+// a window that covers the pixels of its span (with 0.01 px of slack for rounding); the
+// alpha test decides within the window, which gives the same image as evaluating all 256
+// pixels (see WindowList).
 //
 // SIMD: for a given Gaussian the pixels of a tile row are independent in all three passes
-// (the order dependence is along the Gaussian list, per pixel), so each pass works on a
-// whole tile row (16 pixels) as one vector, with the span and the per-pixel conditions
-// (open, stopped, last contributor) as lane masks and selects instead of branches. The
-// vectors are GCC/Clang generic vectors: the compiler lowers one 16-lane vector to one
-// AVX-512 register, two AVX2 or four SSE2/NEON ones, so the same source builds for any
-// x86-64 or aarch64 (-march=native, the default, picks the builder's own SIMD).
+// (the order dependence is along the Gaussian list, per pixel), so each pass works on
+// 8-pixel windows of a tile row as vectors, with the per-pixel conditions (open, stopped,
+// last contributor) as lane masks and selects instead of branches; where every input of a
+// splat is finite the masks zero its contribution instead (a NaN or inf takes the exact,
+// selecting path, so that it only reaches the pixels it is blended into). The vectors are
+// GCC/Clang generic vectors: the compiler lowers one 8-lane float vector to one AVX
+// register or two SSE2/NEON ones, so the same source builds for any x86-64 or aarch64
+// (-march=native, the default, picks the builder's own SIMD).
 //
 // Threads: tiles are handed out dynamically to XLA's intra-op thread pool (the handler's
 // ffi::ThreadPool context) plus the calling thread. The backward stays bit-for-bit
