@@ -21,17 +21,20 @@
 //
 // Exact culling inside a tile: a pixel can only reach alpha >= 1/255 inside the ellipse
 // d^T conic d <= 2 log(255 o) (alpha = o exp(-d^T conic d / 2)). Each Gaussian is
-// evaluated only on the rows of that ellipse that lie in the tile, and on each row only the
-// pixels of its span (with 0.01 px of slack for rounding) are updated, which gives the
-// same image as evaluating all 256 pixels.
+// evaluated only on the rows of that ellipse that lie in the tile, and on each row only on
+// a window that covers the pixels of its span (with 0.01 px of slack for rounding); the
+// alpha test decides within the window, which gives the same image as evaluating all 256
+// pixels (see WindowList).
 //
 // SIMD: for a given Gaussian the pixels of a tile row are independent in all three passes
-// (the order dependence is along the Gaussian list, per pixel), so each pass works on a
-// whole tile row (16 pixels) as one vector, with the span and the per-pixel conditions
-// (open, stopped, last contributor) as lane masks and selects instead of branches. The
-// vectors are GCC/Clang generic vectors: the compiler lowers one 16-lane vector to one
-// AVX-512 register, two AVX2 or four SSE2/NEON ones, so the same source builds for any
-// x86-64 or aarch64 (-march=native, the default, picks the builder's own SIMD).
+// (the order dependence is along the Gaussian list, per pixel), so each pass works on
+// 8-pixel windows of a tile row as vectors, with the per-pixel conditions (open, stopped,
+// last contributor) as lane masks and selects instead of branches; where every input of a
+// splat is finite the masks zero its contribution instead (a NaN or inf takes the exact,
+// selecting path, so that it only reaches the pixels it is blended into). The vectors are
+// GCC/Clang generic vectors: the compiler lowers one 8-lane float vector to one AVX
+// register or two SSE2/NEON ones, so the same source builds for any x86-64 or aarch64
+// (-march=native, the default, picks the builder's own SIMD).
 //
 // Threads: tiles are handed out dynamically to XLA's intra-op thread pool (the handler's
 // ffi::ThreadPool context) plus the calling thread. The backward stays bit-for-bit
@@ -60,6 +63,10 @@
 #include <thread>
 #include <type_traits>
 #include <vector>
+
+#if defined(__AVX__)
+#include <immintrin.h>
+#endif
 
 #include "xla/ffi/api/ffi.h"
 #include "rasterize_signature.h"
@@ -174,6 +181,8 @@ struct Scratch {
   std::vector<unsigned char> splats;  // Splat<T>[n], T float or double
   std::vector<unsigned char> slots;   // backward: T[intersections][6 + F]; JVP: T[n][K][6 + F]
   std::vector<std::vector<unsigned char>> tile;  // per worker tile state (generic F, JVP)
+  std::vector<unsigned char> flags;   // JVP: per Gaussian, whether its tangents are finite
+  std::vector<int32_t> rects;         // tile lists: the clamped rectangles in depth order
 };
 
 class ScratchLease {
@@ -250,8 +259,9 @@ struct Lanes<double> {
 
 template <typename Vec, typename E>
 inline Vec Bcast(E e) {
-  Vec v = {};
-  return v + e;
+  using X = std::remove_reference_t<decltype(Vec{}[0])>;
+  const X x = static_cast<X>(e);
+  return Vec{x, x, x, x, x, x, x, x};  // kLanes
 }
 
 template <typename Vec>
@@ -292,8 +302,58 @@ inline auto HSum(Vec v) {
 #endif
 }
 
+// The sums of 8 vectors, each in HSum's order (so bit for bit HSum's), by a transposing
+// tree of shuffles.
+template <typename Vec, typename E>
+inline void HSum8(const Vec* v, E* out) {
+#if defined(__clang__) || (defined(__GNUC__) && __GNUC__ >= 12)
+  Vec b[4], c[2];
+  for (int i = 0; i < 4; ++i)  // [v_2i[0..3] + v_2i[4..7], v_2i+1[0..3] + v_2i+1[4..7]]
+    b[i] = __builtin_shufflevector(v[2 * i], v[2 * i + 1], 0, 1, 2, 3, 8, 9, 10, 11) +
+           __builtin_shufflevector(v[2 * i], v[2 * i + 1], 4, 5, 6, 7, 12, 13, 14, 15);
+  for (int i = 0; i < 2; ++i)  // + the pairs 2 apart
+    c[i] = __builtin_shufflevector(b[2 * i], b[2 * i + 1], 0, 1, 8, 9, 4, 5, 12, 13) +
+           __builtin_shufflevector(b[2 * i], b[2 * i + 1], 2, 3, 10, 11, 6, 7, 14, 15);
+  const Vec d = __builtin_shufflevector(c[0], c[1], 0, 8, 2, 10, 4, 12, 6, 14) +
+                __builtin_shufflevector(c[0], c[1], 1, 9, 3, 11, 5, 13, 7, 15);
+  constexpr int kLane[8] = {0, 4, 2, 6, 1, 5, 3, 7};  // d's lane of each input
+  for (int i = 0; i < 8; ++i) out[i] = d[kLane[i]];
+#else
+  for (int i = 0; i < 8; ++i) out[i] = HSum(v[i]);
+#endif
+}
+
+// Copies 16 floats (64 bytes) from src to a 64-byte aligned dst past the caches where the
+// CPU has streaming stores: the outputs are written once, several MB of them, and a
+// normal store first reads each line. The writer fences (StreamFence) before it is done.
+template <typename E>
+inline void StreamLine(E* dst, const E* src) {
+#if defined(__AVX__)
+  if constexpr (sizeof(E) == 4) {  // float or int32, as bits
+    float* d = reinterpret_cast<float*>(dst);
+    const float* s = reinterpret_cast<const float*>(src);
+    _mm256_stream_ps(d, _mm256_load_ps(s));
+    _mm256_stream_ps(d + 8, _mm256_load_ps(s + 8));
+    return;
+  }
+#endif
+  std::memcpy(dst, src, 64);
+}
+
+inline void StreamFence() {
+#if defined(__AVX__)
+  _mm_sfence();
+#endif
+}
+
 template <typename Vec>
 inline bool AnyLane(Vec m) {
+#if defined(__AVX__)
+  if constexpr (sizeof(Vec) == 32) {
+    const __m256i v = reinterpret_cast<__m256i>(m);
+    return !_mm256_testz_si256(v, v);  // one vptest
+  }
+#endif
   using E = std::remove_reference_t<decltype(m[0])>;
   E b[kLanes];
   std::memcpy(b, &m, sizeof(b));
@@ -302,31 +362,41 @@ inline bool AnyLane(Vec m) {
   return acc != 0;
 }
 
-// exp for x <= 0. float: 2^n * p(f) with n = round(x log2 e), |f| <= 1/2 and a degree-6
-// Taylor polynomial of 2^f (relative error ~1.2e-7, float epsilon), branch-free on whole
-// vectors; libm's expf does not vectorise. double keeps std::exp per lane, which the
-// float64 gradient checks hold to 1e-12.
-inline f32x8 ExpNonPositive(f32x8 x) {
-  x = x < -87.0f ? Bcast<f32x8>(-87.0f) : x;
-  const f32x8 y = x * 1.44269504088896341f;
-  const f32x8 r = (y + 12582912.0f) - 12582912.0f;  // round to nearest (|y| < 2^22)
-  const f32x8 f = (y - r) * 0.693147180559945309f;  // e^f = 2^(y - r), |f| <= ln2 / 2
-  f32x8 p = Bcast<f32x8>(1.0f / 720.0f);
-  p = p * f + 1.0f / 120.0f;
-  p = p * f + 1.0f / 24.0f;
-  p = p * f + 1.0f / 6.0f;
-  p = p * f + 0.5f;
-  p = p * f + 1.0f;
-  p = p * f + 1.0f;
-  const i32x8 bits = (__builtin_convertvector(r, i32x8) + 127) << 23;
-  return p * (f32x8)bits;  // generic vector casts reinterpret the bits
+// Lane-wise select by mask bits: (m & v), v where m is -1, +0 where m is 0 (a NaN or inf
+// in v does not survive a zero lane, unlike a multiplication by 0).
+template <typename V, typename M>
+inline V And(M m, V v) {
+  return (V)(m & (M)v);  // generic vector casts reinterpret the bits
 }
 
-inline f64x8 ExpNonPositive(f64x8 x) {
-  for (int i = 0; i < kLanes; ++i) x[i] = std::exp(x[i]);
-  return x;
+// 2^y for y <= 0 (0 where y > 0, which the callers skip like a faint splat). float:
+// 2^n * p(f) with n = round(y), |f| <= 1/2 and the degree-6 Taylor polynomial of
+// 2^f = e^(f ln 2) (relative error ~1.2e-7, float epsilon), branch-free on whole vectors;
+// libm's exp2f does not vectorise. n comes from the low bits of the rounding addition.
+// double keeps std::exp2 per lane, which the float64 gradient checks hold to 1e-12.
+inline f32x8 Exp2NonPositive(f32x8 y) {
+  const i32x8 pos = y > 0.0f;
+  y = y < -125.0f ? Bcast<f32x8>(-125.0f) : y;
+  const f32x8 z = y + 12582912.0f;  // 1.5 2^23: round to nearest, n in the low mantissa bits
+  const f32x8 f = y - (z - 12582912.0f);
+  f32x8 p = Bcast<f32x8>(1.5403530393381609e-4f);
+  p = p * f + 1.3333558146428443e-3f;
+  p = p * f + 9.6181291076284772e-3f;
+  p = p * f + 5.5504108664821580e-2f;
+  p = p * f + 2.4022650695910071e-1f;
+  p = p * f + 6.9314718055994531e-1f;
+  p = p * f + 1.0f;
+  // z's bits are 0x4B400000 + n; shifted by 23 the constant part drops out.
+  const i32x8 bits = ((i32x8)z + 127) << 23;
+  return And(~pos, p * (f32x8)bits);
 }
 
+inline f64x8 Exp2NonPositive(f64x8 y) {
+  for (int i = 0; i < kLanes; ++i) y[i] = y[i] > 0.0 ? 0.0 : std::exp2(y[i]);
+  return y;
+}
+
+constexpr double kLog2e = 1.44269504088896340736;
 constexpr double kMinAlpha = 1.0 / 255.0;
 constexpr double kMaxAlpha = 0.99;
 constexpr double kMinTransmittance = 1e-4;
@@ -435,8 +505,13 @@ TileLists BuildTileLists(const int32_t* order, int64_t n, const int32_t* rects, 
   std::fill(offsets, offsets + tiles + 1, 0);
   int64_t m = 0;
   while (m < n && order[m] >= 0) ++m;
+  // The rectangles in depth order, for the second pass: the reads by order are random.
+  Rect* sorted = reinterpret_cast<Rect*>(Grow(s.rects, 4 * m));
+  static_assert(sizeof(Rect) == 4 * sizeof(int32_t));
+  constexpr int64_t kAhead = 16;
   for (int64_t k = 0; k < m; ++k) {
-    Rect r = ClampedRect(rects, order[k], tiles_x, tiles_y);
+    if (k + kAhead < m) __builtin_prefetch(rects + 4 * static_cast<int64_t>(order[k + kAhead]));
+    const Rect r = sorted[k] = ClampedRect(rects, order[k], tiles_x, tiles_y);
     for (int ty = r.y0; ty < r.y1; ++ty)
       for (int tx = r.x0; tx < r.x1; ++tx) ++offsets[static_cast<int64_t>(ty) * tiles_x + tx + 1];
   }
@@ -450,7 +525,7 @@ TileLists BuildTileLists(const int32_t* order, int64_t n, const int32_t* rects, 
   int64_t j = 0;
   for (int64_t k = 0; k < m; ++k) {
     const int32_t g = order[k];
-    Rect r = ClampedRect(rects, g, tiles_x, tiles_y);
+    const Rect r = sorted[k];
     if (gstart) gstart[k] = j;
     for (int ty = r.y0; ty < r.y1; ++ty)
       for (int tx = r.x0; tx < r.x1; ++tx) {
@@ -474,22 +549,10 @@ struct Splat {
   T mx, my, a, b, c, o;
   T inv_a;
   T k2;                    // alpha >= 1/255 needs d^T conic d <= k2 = 2 log(255 o)
+  T qa, qb, qc;            // log2 e power = (qa dx + qb dy) dx + qc dy^2
   int px0, py0, px1, py1;  // inclusive pixel box where alpha >= 1/255 is possible
   bool live;
-
-  // Inclusive pixel span of row py inside the ellipse d^T conic d <= k2 (clipped to the
-  // box); false if the row misses it. Solves a dx^2 + 2 b dy dx + c dy^2 - k2 <= 0.
-  bool RowSpan(int py, int* lo, int* hi) const {
-    const T dy = T(py) - my;
-    const T disc = b * b * dy * dy - a * (c * dy * dy - k2);
-    if (!(disc >= T(0))) return false;
-    const T root = std::sqrt(disc), centre = -b * dy;
-    // 0.01 px of slack covers rounding in the blending loop's own evaluation of power.
-    const T xl = mx + (centre - root) * inv_a - T(0.01), xh = mx + (centre + root) * inv_a + T(0.01);
-    *lo = std::max(px0, static_cast<int>(std::max<T>(std::ceil(xl), T(px0) - 1)));
-    *hi = std::min(px1, static_cast<int>(std::min<T>(std::floor(xh), T(px1) + 1)));
-    return *lo <= *hi;
-  }
+  bool finite;             // a, b, c, o finite (then alpha is finite on every pixel)
 };
 
 // Per-Gaussian blending constants and the pixel box of its ellipse, in image coordinates
@@ -504,7 +567,11 @@ inline Splat<T> PrepareSplat(const T* means2d, const T* conics, const T* opac, i
   s.c = conics[3 * g + 2];
   s.o = opac[g];
   s.inv_a = T(1) / s.a;
+  s.qa = T(-0.5 * kLog2e) * s.a;
+  s.qb = T(-kLog2e) * s.b;
+  s.qc = T(-0.5 * kLog2e) * s.c;
   s.live = false;
+  s.finite = std::isfinite(s.a) && std::isfinite(s.b) && std::isfinite(s.c) && std::isfinite(s.o);
   const T det = s.a * s.c - s.b * s.b;
   const T k2 = T(2) * std::log(T(255) * s.o);  // NaN or <= 0 when o is too small
   s.k2 = k2;
@@ -538,58 +605,153 @@ inline Splat<T> ClipToTile(Splat<T> s, int x0, int y0, int x1, int y1) {
 }
 
 template <typename T>
-Splat<T>* PrepareSplats(int64_t n, const T* means2d, const T* conics, const T* opac, const int32_t* order, int W,
-                        int H, Scratch& scratch, const Pool& pool) {
-  Splat<T>* splats = GrowAs<Splat<T>>(scratch.splats, n);
+inline bool AllFinite(const T* v, int64_t count) {
+  // By the bits, so that it vectorises: finite iff |v| < inf as integers.
+  using U = std::conditional_t<sizeof(T) == 4, uint32_t, uint64_t>;
+  constexpr U kAbs = ~U(0) >> 1;
+  const T inf = std::numeric_limits<T>::infinity();
+  U inf_bits, m = 0;
+  std::memcpy(&inf_bits, &inf, sizeof(U));
+  for (int64_t i = 0; i < count; ++i) {
+    U u;
+    std::memcpy(&u, v + i, sizeof(U));
+    m = std::max<U>(m, u & kAbs);
+  }
+  return m < inf_bits;
+}
+
+#define UDGS_PREPARE_SPLATS_BY_RECTS 1  // this signature, for ffi/bench/harness.cc
+// The splats of (at least) the Gaussians in the tile lists: all those that touch a tile,
+// in index order (sequential reads and writes; the depth order is random in memory).
+// With `feats`, .finite also says that the Gaussian's features are finite.
+template <typename T>
+Splat<T>* PrepareSplats(int64_t n, const T* means2d, const T* conics, const T* opac, const int32_t* rects, int W,
+                        int H, Scratch& scratch, const Pool& pool, const T* feats = nullptr, int64_t F = 0) {
+  static_assert(sizeof(Splat<float>) == 64);  // one cache line (aligned below)
+  unsigned char* raw = Grow(scratch.splats, n * sizeof(Splat<T>) + 64);
+  Splat<T>* splats = reinterpret_cast<Splat<T>*>((reinterpret_cast<uintptr_t>(raw) + 63) & ~uintptr_t(63));
+  const int tiles_x = (W + kTile - 1) / kTile, tiles_y = (H + kTile - 1) / kTile;
   const int64_t chunk = 8192;
   pool.For((n + chunk - 1) / chunk, [&](int, int64_t c) {
-    for (int64_t k = c * chunk; k < std::min(n, (c + 1) * chunk); ++k) {
-      const int32_t g = order[k];
-      if (g < 0) break;  // the order is -1 padded at the end
+    for (int64_t g = c * chunk; g < std::min(n, (c + 1) * chunk); ++g) {
+      if (ClampedRect(rects, g, tiles_x, tiles_y).empty()) continue;
       splats[g] = PrepareSplat(means2d, conics, opac, g, W, H);
+      if (feats) splats[g].finite = splats[g].finite && AllFinite(feats + g * F, F);
     }
   });
   return splats;
 }
 
-// The windows covering the span [lo, hi] of a tile row that starts at pixel x0: their
-// first pixels, 1 or 2 of them. A single window is placed over the span, clamped inside
-// the tile's 16 pixels of state.
-inline int Windows(int lo, int hi, int x0, int wx[2]) {
-  if (hi - lo < kLanes) {
-    wx[0] = std::min(lo, x0 + kTile - kLanes);
-    return 1;
-  }
-  wx[0] = x0;
-  wx[1] = x0 + kLanes;
-  return 2;
+// The 8-pixel windows of a splat (clipped to a tile), shared by the three passes so that
+// they evaluate alpha with the same arithmetic and therefore agree on every threshold.
+//
+// Row py of the splat touches the pixels of the span [lo, hi] of the ellipse
+// d^T conic d <= k2 (clipped to the box; 0.01 px of slack covers rounding in the
+// evaluation of power), outside which alpha < 1/255. A span that fits in 8 pixels gets
+// one window placed over it, clamped inside the tile's 16 pixels of state, a wider one the
+// two halves of the tile row. The spans of all rows come from one vector pass.
+//
+// For a splat with finite a, b, c, o (all of them in practice) the passes do not mask the
+// lanes of a window outside the span: alpha < 1/255 there (that is what the span is), so
+// the alpha test already skips them, which gives the image of evaluating all 256 pixels
+// of the tile. Pixels of a tile outside the image are never blended (their tile state
+// says so). Otherwise (`exact`) they also mask by the span, as evaluating only the span.
+template <typename T>
+struct WindowList {
+  static constexpr int kMax = 2 * kTile;
+  // Window i exists where bit i is set: i < 16 the first window of row py0 + i, i >= 16
+  // the second (right) half of row py0 + i - 16 where the span needs both halves.
+  uint32_t bits = 0;
+  alignas(64) int32_t p[kMax];             // first pixel in the tile state (row * 16 + column)
+  alignas(64) int32_t lo[kMax], hi[kMax];  // the span, relative to the window's first pixel
+  alignas(64) T dx0[kMax];                 // wx - mx
+  alignas(64) T dy[kTile], dyy[kTile];     // per row: dy, dy^2
+  alignas(64) T qy[kTile], qyy[kTile];     // log2 e power = (qa dx + qy) dx + qyy
+};
+
+// Bit i set where lane i of the mask is set.
+template <typename M>
+inline uint32_t MaskBits(const M& m) {
+#if defined(__AVX__)
+  if constexpr (sizeof(M) == 32) return static_cast<uint32_t>(_mm256_movemask_ps(reinterpret_cast<__m256>(m)));
+#endif
+  uint32_t bits = 0;
+  for (int i = 0; i < kLanes; ++i) bits |= static_cast<uint32_t>(m[i] != 0) << i;
+  return bits;
 }
 
-// One window of a splat's row: the offsets dx of its pixels (lane i is pixel wx + i),
-// exp(power) (0 where power > 0, which is skipped like a faint splat) and the span mask.
-// The three passes share this so that they evaluate alpha with the same arithmetic and
-// therefore agree on every threshold.
+template <typename T>
+inline uint32_t BuildWindows(const Splat<T>& s, int x0, int y0, WindowList<T>& wl) {
+  using M = typename Lanes<T>::M;
+  using MI = typename Lanes<T>::MI;
+  alignas(64) MI first[kTile], second[kTile];
+  const int rows = s.py1 - s.py0 + 1;
+  const T bb = s.b * s.b, px0m = T(s.px0) - 1, px1p = T(s.px1) + 1;
+  const int xr = x0 + kLanes;  // the right half
+  const T dxr = T(xr) - s.mx;
+  uint32_t bits = 0;
+  // Blocks of 8 rows of a fixed trip count, so that they compile to whole vectors; rows
+  // past py1 get no window.
+  for (int r0 = 0; r0 < rows; r0 += kLanes) {
+    for (int r = r0; r < r0 + kLanes; ++r) {
+      const T dy = T(s.py0 + r) - s.my;
+      const T disc = bb * dy * dy - s.a * (s.c * dy * dy - s.k2);
+      const T root = std::sqrt(disc >= T(0) ? disc : T(0)), centre = -s.b * dy;
+      const T xl = s.mx + (centre - root) * s.inv_a - T(0.01), xh = s.mx + (centre + root) * s.inv_a + T(0.01);
+      const T cl = std::ceil(xl), fh = std::floor(xh);
+      const int32_t l = std::max(s.px0, static_cast<int32_t>(cl < px0m ? px0m : cl));  // std::max / std::min
+      const int32_t h = std::min(s.px1, static_cast<int32_t>(px1p < fh ? px1p : fh));
+      const bool valid = disc >= T(0) && l <= h && r < rows;
+      const bool wide = h - l >= kLanes;
+      const int32_t wx = wide ? x0 : std::min(l, x0 + kTile - kLanes);
+      const int32_t row = (s.py0 + r - y0) * kTile - x0;
+      wl.p[r] = row + wx;
+      wl.p[kTile + r] = row + xr;
+      wl.lo[r] = l - wx;
+      wl.hi[r] = h - wx;
+      wl.lo[kTile + r] = l - xr;
+      wl.hi[kTile + r] = h - xr;
+      wl.dx0[r] = T(wx) - s.mx;
+      wl.dx0[kTile + r] = dxr;
+      wl.dy[r] = dy;
+      wl.dyy[r] = dy * dy;
+      wl.qy[r] = s.qb * dy;
+      wl.qyy[r] = s.qc * dy * dy;
+      first[r] = valid ? MI(-1) : MI(0);
+      second[r] = valid && wide ? MI(-1) : MI(0);
+    }
+    bits |= MaskBits(Load<M>(first + r0)) << r0 | MaskBits(Load<M>(second + r0)) << (kTile + r0);
+  }
+  wl.bits = bits;
+  return bits;
+}
+
+// One window of a splat: dx of its pixels (lane i is pixel wx + i) and exp(power)
+// (0 where power > 0, which is skipped like a faint splat).
 template <typename T>
 struct Window {
   using V = typename Lanes<T>::V;
-  using M = typename Lanes<T>::M;
   V dx, gauss;
-  M span;
 };
 
 template <typename T>
-inline Window<T> EvalWindow(const Splat<T>& s, T dy, int wx, int lo, int hi) {
+inline Window<T> EvalWindow(const Splat<T>& s, const WindowList<T>& wl, int i) {
   using V = typename Lanes<T>::V;
-  using M = typename Lanes<T>::M;
   Window<T> w;
-  const M xi = LaneIndex<M>() + wx;
-  w.span = (xi >= lo) & (xi <= hi);
-  w.dx = (LaneIndex<V>() + T(wx)) - s.mx;
-  const V dx = w.dx;
-  const V power = T(-0.5) * (s.a * dx * dx + s.c * dy * dy) - s.b * dx * dy;
-  const V zero = {};
-  w.gauss = power > T(0) ? zero : ExpNonPositive(zero < power ? zero : power);
+  const int r = i % kTile;
+  w.dx = LaneIndex<V>() + wl.dx0[i];
+  const V y = (s.qa * w.dx + wl.qy[r]) * w.dx + wl.qyy[r];
+  w.gauss = Exp2NonPositive(y);
   return w;
+}
+
+// The span mask of window i (the `exact` evaluation).
+template <typename T>
+inline typename Lanes<T>::M SpanMask(const WindowList<T>& wl, int i) {
+  using M = typename Lanes<T>::M;
+  using MI = typename Lanes<T>::MI;
+  const M xi = LaneIndex<M>();
+  return (xi >= MI(wl.lo[i])) & (xi <= MI(wl.hi[i]));
 }
 
 template <typename T>
@@ -624,7 +786,7 @@ void Forward(int64_t n, int64_t F_, int W, int H, const T* means2d, const T* con
   scratch->tile.resize(std::max<size_t>(scratch->tile.size(), pool.threads()));
   DepthOrder<T>(n, depths, rects, tiles_x, tiles_y, order, &*scratch);
   const TileLists lists = BuildTileLists(order, n, rects, tiles_x, tiles_y, *scratch, false);
-  const Splat<T>* splats = PrepareSplats(n, means2d, conics, opac, order, W, H, *scratch, pool);
+  const Splat<T>* splats = PrepareSplats(n, means2d, conics, opac, rects, W, H, *scratch, pool, feats, F);
   std::fill(n_touched, n_touched + n, 0);
 
   const int64_t tiles = static_cast<int64_t>(tiles_x) * tiles_y;
@@ -633,54 +795,77 @@ void Forward(int64_t n, int64_t F_, int W, int H, const T* means2d, const T* con
     const int x0 = tx * kTile, y0 = ty * kTile;
     const int x1 = std::min(x0 + kTile, W) - 1, y1 = std::min(y0 + kTile, H) - 1;
     const int npix = (x1 - x0 + 1) * (y1 - y0 + 1);
-    // Tile state, pixel p = row * 16 + column; features [F][p].
+    // Tile state, pixel p = row * 16 + column; features [F][p]. trans is negated once a
+    // pixel has stopped (T >= 1e-4 > 0 while it is open), and is -1 outside the image.
     alignas(64) T trans[kTilePixels];
-    alignas(64) MI done[kTilePixels], last_k[kTilePixels];  // done: -1 once a pixel has stopped
+    alignas(64) MI last_k[kTilePixels];
     TileBuffer<T, (kF > 0 ? kF : 1) * kTilePixels> acc(*scratch, worker, F * kTilePixels);
-    std::fill(trans, trans + kTilePixels, T(1));
-    std::fill(done, done + kTilePixels, MI(0));
+    for (int p = 0; p < kTilePixels; ++p) trans[p] = (p % kTile <= x1 - x0 && p / kTile <= y1 - y0) ? T(1) : T(-1);
     std::fill(last_k, last_k + kTilePixels, MI(0));
     std::fill(acc.p, acc.p + F * kTilePixels, T(0));
     int64_t ndone = 0;
+    WindowList<T> wl;
 
     const int64_t begin = lists.offsets[tile], end = lists.offsets[tile + 1];
     for (int64_t k = begin; k < end && ndone < npix; ++k) {
       const int32_t g = lists.ids[k];
+      if (k + 2 < end) {  // the splat after next's data, random in memory
+        const int32_t gn = lists.ids[k + 2];
+        __builtin_prefetch(splats + gn);
+        __builtin_prefetch(feats + gn * F);
+      }
       const Splat<T> s = ClipToTile(splats[g], x0, y0, x1, y1);
       if (!s.live) continue;
+      const uint32_t windows = BuildWindows(s, x0, y0, wl);
+      if (!windows) continue;
       const T* f = feats + g * F;
       const M kth = Bcast<M>(static_cast<MI>(k - begin + 1));
-      M hits = {}, stops = {};  // lane counts (masks are -1), summed once per splat
-      for (int py = s.py0; py <= s.py1; ++py) {
-        int lo, hi, wx[2];
-        if (!s.RowSpan(py, &lo, &hi)) continue;
-        const T dy = T(py) - s.my;
-        for (int v = 0, nw = Windows(lo, hi, x0, wx); v < nw; ++v) {
-          const Window<T> win = EvalWindow(s, dy, wx[v], lo, hi);
-          const int p = (py - y0) * kTile + (wx[v] - x0);
+      M hits = {};  // lane counts (masks are -1), summed once per splat
+      T* const accp = acc.p;
+      V fv[kF > 0 ? kF : 1];  // the features as vectors (kF = 4; generic F reads f)
+      for (int j = 0; j < kF; ++j) fv[j] = Bcast<V>(f[j]);
+      auto blend_windows = [&](auto exact_tag) {
+        constexpr bool kExact = decltype(exact_tag)::value;
+        for (uint32_t m = windows; m; m &= m - 1) {
+          const int i = __builtin_ctz(m);
+          const Window<T> win = EvalWindow(s, wl, i);
+          const int p = wl.p[i];
           const V alpha = Min<T>(s.o * win.gauss, T(kMaxAlpha));
           const V t = Load<V>(trans + p);
-          const M dn = Load<M>(done + p);
-          // open: inside the span, not stopped and not too faint (a NaN alpha stays open,
-          // as the scalar `alpha < 1/255` test let it).
-          const M open = win.span & ~dn & ~(alpha < T(kMinAlpha));
+          // open: not stopped and not too faint (a NaN alpha or T stays open, as the
+          // scalar `alpha < 1/255` test let it).
+          M open = ~(t <= T(0)) & ~(alpha < T(kMinAlpha));
+          if constexpr (kExact) open &= SpanMask(wl, i);
           const V test_t = t * (T(1) - alpha);
           const M stop = open & (test_t < T(kMinTransmittance));
           const M blend = open & ~stop;
-          stops -= stop;
           hits -= blend;
           const V w = alpha * t;
-          for (int64_t j = 0; j < F; ++j) {
-            T* aj = acc.p + j * kTilePixels + p;
-            const V a = Load<V>(aj);
-            Store(aj, blend ? a + f[j] * w : a);
+          if constexpr (kExact) {
+            for (int64_t j = 0; j < F; ++j) {
+              T* aj = accp + j * kTilePixels + p;
+              const V a = Load<V>(aj);
+              Store(aj, blend ? a + f[j] * w : a);
+            }
+          } else {  // finite features: adding f * 0 leaves the other pixels as they were
+            const V wb = And(blend, w);
+            T* const ap = accp + p;
+            for (int64_t j = 0; j < F; ++j) {
+              T* aj = ap + j * kTilePixels;
+              Store(aj, Load<V>(aj) + (kF > 0 ? fv[j] : Bcast<V>(f[j])) * wb);
+            }
           }
-          Store(trans + p, blend ? test_t : t);
-          Store(done + p, dn | stop);
+          V tn = blend ? test_t : t;
+          if (AnyLane(stop)) {  // rare: pixels that stop here
+            ndone -= HSum(stop);
+            tn = stop ? -t : tn;
+          }
+          Store(trans + p, tn);
           Store(last_k + p, blend ? kth : Load<M>(last_k + p));
         }
-      }
-      ndone += HSum(stops);
+      };
+      if (s.finite) blend_windows(std::false_type{});
+      else blend_windows(std::true_type{});
       const int64_t h = HSum(hits);
       if (h) __atomic_fetch_add(&n_touched[g], static_cast<int32_t>(h), __ATOMIC_RELAXED);
     }
@@ -688,7 +873,7 @@ void Forward(int64_t n, int64_t F_, int W, int H, const T* means2d, const T* con
       for (int px = x0; px <= x1; ++px) {
         const int p = (py - y0) * kTile + (px - x0);
         const int64_t o = static_cast<int64_t>(py) * W + px;
-        final_t[o] = trans[p];
+        final_t[o] = trans[p] < T(0) ? -trans[p] : trans[p];
         last[o] = static_cast<int32_t>(last_k[p]);
         for (int64_t j = 0; j < F; ++j) out[o * F + j] = acc.p[j * kTilePixels + p];
       }
@@ -704,7 +889,8 @@ void Forward(int64_t n, int64_t F_, int W, int H, const T* means2d, const T* con
 // few live values: with dlp = dL/dpower = dL/dalpha * raw (0 where the 0.99 clamp is active),
 //   d a = -1/2 sum dx^2 dlp,  d b = -sum dx dy dlp,  d c = -1/2 sum dy^2 dlp,
 //   d mx = a sum dx dlp + b sum dy dlp,  d my = c sum dy dlp + b sum dx dlp,
-// summed over lanes once per (tile, Gaussian) into that pair's slot.
+// summed over lanes once per (tile, Gaussian) into that pair's slot. The lanes carry
+// u = dlp / o = dL/dalpha G (dL/do = sum u), the factor o is applied to the lane sums.
 
 template <typename T, int kF>
 void Backward(int64_t n, int64_t F_, int W, int H, const T* means2d, const T* conics, const T* opac,
@@ -719,7 +905,7 @@ void Backward(int64_t n, int64_t F_, int W, int H, const T* means2d, const T* co
   ScratchLease scratch;
   scratch->tile.resize(std::max<size_t>(scratch->tile.size(), pool.threads()));
   const TileLists lists = BuildTileLists(order, n, rects, tiles_x, tiles_y, *scratch, true);
-  const Splat<T>* splats = PrepareSplats(n, means2d, conics, opac, order, W, H, *scratch, pool);
+  const Splat<T>* splats = PrepareSplats(n, means2d, conics, opac, rects, W, H, *scratch, pool, feats, F);
   const int64_t tiles = static_cast<int64_t>(tiles_x) * tiles_y;
   const int64_t stride = 6 + F;  // mx, my, a, b, c, o, feats...
   T* slots = GrowAs<T>(scratch->slots, static_cast<size_t>(lists.offsets[tiles] * stride));
@@ -744,78 +930,122 @@ void Backward(int64_t n, int64_t F_, int W, int H, const T* means2d, const T* co
     std::fill(last_k, last_k + kTilePixels, MI(0));
     std::fill(rest, rest + 2 * F * kTilePixels, T(0));
     int32_t max_last = 0;
-    for (int py = y0; py <= y1; ++py)
-      for (int px = x0; px <= x1; ++px) {
-        const int p = (py - y0) * kTile + (px - x0);
-        const int64_t o = static_cast<int64_t>(py) * W + px;
-        trans[p] = final_t[o];
+    bool finite = true;  // of the tile state; see `exact` below
+    const int np = x1 - x0 + 1;
+    for (int py = y0; py <= y1; ++py) {
+      const int p = (py - y0) * kTile;
+      const int64_t o = static_cast<int64_t>(py) * W + x0;
+      for (int i = 0; i < np; ++i) {
+        trans[p + i] = final_t[o + i];
         // dL/dalpha_i through T_final = prod (1 - alpha_j) is g_alpha T_final / (1 - alpha_i):
         // the numerator is constant along the list.
-        ga[p] = g_alpha[o] * final_t[o];
-        last_k[p] = static_cast<MI>(last[o]);
-        max_last = std::max(max_last, last[o]);
-        for (int64_t j = 0; j < F; ++j) gpix[j * kTilePixels + p] = g_out[o * F + j];
+        ga[p + i] = g_alpha[o + i] * final_t[o + i];
+        last_k[p + i] = static_cast<MI>(last[o + i]);
+        max_last = std::max(max_last, last[o + i]);
+        for (int64_t j = 0; j < F; ++j) gpix[j * kTilePixels + p + i] = g_out[(o + i) * F + j];
       }
+      finite = finite && AllFinite(trans + p, np) && AllFinite(ga + p, np) && AllFinite(g_out + o * F, np * F);
+    }
     const int64_t begin = lists.offsets[tile], count = lists.offsets[tile + 1] - begin;
     T* tslots = slots + begin * stride;
     std::fill(tslots + max_last * stride, tslots + count * stride, T(0));  // behind every pixel's last
+    WindowList<T> wl;
     for (int64_t kk = max_last - 1; kk >= 0; --kk) {
       T* slot = tslots + kk * stride;
       const int32_t g = lists.ids[begin + kk];
+      if (kk > 1) {  // the splat after next's data, random in memory
+        const int32_t gn = lists.ids[begin + kk - 2];
+        __builtin_prefetch(splats + gn);
+        __builtin_prefetch(feats + gn * F);
+      }
       const Splat<T> s = ClipToTile(splats[g], x0, y0, x1, y1);
       std::fill(slot, slot + stride, T(0));
       if (!s.live) continue;
+      const uint32_t windows = BuildWindows(s, x0, y0, wl);
+      if (!windows) continue;
       const T* f = feats + g * F;
       V sx = zero, sy = zero, sxx = zero, sxy = zero, syy = zero, sop = zero;
       for (int64_t j = 0; j < F; ++j) gf[j] = zero;
-      M any = {};
       const M kth = Bcast<M>(static_cast<MI>(kk));
-      for (int py = s.py0; py <= s.py1; ++py) {
-        int lo, hi, wx[2];
-        if (!s.RowSpan(py, &lo, &hi)) continue;
-        const T dy = T(py) - s.my;
-        for (int v = 0, nw = Windows(lo, hi, x0, wx); v < nw; ++v) {
-          const Window<T> win = EvalWindow(s, dy, wx[v], lo, hi);
-          const int p = (py - y0) * kTile + (wx[v] - x0);
+      V fv[kF > 0 ? kF : 1];
+      for (int j = 0; j < kF; ++j) fv[j] = Bcast<V>(f[j]);
+      auto undo_windows = [&](auto exact_tag) {
+        constexpr bool kExact = decltype(exact_tag)::value;
+        for (uint32_t m = windows; m; m &= m - 1) {
+          const int i = __builtin_ctz(m);
+          const Window<T> win = EvalWindow(s, wl, i);
+          const int p = wl.p[i];
+          const int r = i % kTile;
+          const T dy = wl.dy[r];
           const V raw = s.o * win.gauss;
           const V alpha = Min<T>(raw, T(kMaxAlpha));
-          const M use = win.span & (kth < Load<M>(last_k + p)) & ~(alpha < T(kMinAlpha));
-          any |= use;
-          const V one_minus = T(1) - alpha;
+          M use = (kth < Load<M>(last_k + p)) & ~(alpha < T(kMinAlpha));
+          if constexpr (kExact) use &= SpanMask(wl, i);
           const V t_after = Load<V>(trans + p);
-          const V t_before = t_after / one_minus;
-          const V w = alpha * t_before;
           V rg = zero;  // sum_j dL/dout_j (f_j - rest_j)
-          for (int64_t j = 0; j < F; ++j) {
-            const V gj = Load<V>(gpix + j * kTilePixels + p);
-            T* rp = rest + j * kTilePixels + p;
-            const V rj = Load<V>(rp);
-            rg += gj * (f[j] - rj);
-            gf[j] += use ? w * gj : zero;
-            Store(rp, use ? alpha * f[j] + one_minus * rj : rj);
+          V dl_dalpha;
+          if constexpr (kExact) {
+            const V one_minus = T(1) - alpha;
+            const V t_before = t_after / one_minus;
+            const V w = alpha * t_before;
+            for (int64_t j = 0; j < F; ++j) {
+              const V gj = Load<V>(gpix + j * kTilePixels + p);
+              T* rp = rest + j * kTilePixels + p;
+              const V rj = Load<V>(rp);
+              rg += gj * (f[j] - rj);
+              gf[j] += use ? w * gj : zero;
+              Store(rp, use ? alpha * f[j] + one_minus * rj : rj);
+            }
+            dl_dalpha = Load<V>(ga + p) / one_minus + rg * t_before;
+            Store(trans + p, use ? t_before : t_after);
+          } else {
+            // Everything finite: the pixels not blended see alpha = 0, which leaves
+            // their state as it is and adds 0 to the sums.
+            const V au = And(use, alpha);
+            const V inv = T(1) / (T(1) - au);
+            const V t_before = t_after * inv;
+            const V w = au * t_before;
+            for (int64_t j = 0; j < F; ++j) {
+              const V gj = Load<V>(gpix + j * kTilePixels + p);
+              T* rp = rest + j * kTilePixels + p;
+              const V rj = Load<V>(rp);
+              const V d = rj - (kF > 0 ? fv[j] : Bcast<V>(f[j]));
+              rg -= gj * d;
+              gf[j] += w * gj;
+              Store(rp, rj - au * d);
+            }
+            dl_dalpha = Load<V>(ga + p) * inv + rg * t_before;
+            Store(trans + p, t_before);
           }
-          const V dl_dalpha = Load<V>(ga + p) / one_minus + rg * t_before;
-          Store(trans + p, use ? t_before : t_after);
+          // u = dL/dalpha G where the clamp is not active: dL/do = sum u, dlp = o u.
           const M pass = use & (raw <= T(kMaxAlpha));
-          const V dlp = pass ? dl_dalpha * raw : zero;
-          sop += pass ? dl_dalpha * win.gauss : zero;
-          const V xdlp = win.dx * dlp;
-          sx += xdlp;
-          sxx += win.dx * xdlp;
-          sxy += dy * xdlp;
-          sy += dy * dlp;
-          syy += (dy * dy) * dlp;
+          const V u = And(pass, dl_dalpha * win.gauss);
+          sop += u;
+          const V xu = win.dx * u;
+          sx += xu;
+          sxx += win.dx * xu;
+          sxy += dy * xu;
+          sy += dy * u;
+          syy += wl.dyy[r] * u;
         }
-      }
-      if (!AnyLane(any)) continue;
-      const T Sx = HSum(sx), Sy = HSum(sy);
+      };
+      // The state of pixels not blended must stay as it is, also where it is NaN: a splat
+      // or cotangent that is not finite, and every splat in front of it, take the exact path.
+      finite = finite && s.finite;
+      if (finite) undo_windows(std::false_type{});
+      else undo_windows(std::true_type{});
+      const V sums_in[8] = {sx, sy, sxx, sxy, syy, sop, F > 0 ? gf[0] : zero, F > 1 ? gf[1] : zero};
+      T sums[8];
+      HSum8(sums_in, sums);
+      const T Sx = s.o * sums[0], Sy = s.o * sums[1];  // the sums of dlp dx, dlp dy
       slot[0] = s.a * Sx + s.b * Sy;
       slot[1] = s.c * Sy + s.b * Sx;
-      slot[2] = T(-0.5) * HSum(sxx);
-      slot[3] = -HSum(sxy);
-      slot[4] = T(-0.5) * HSum(syy);
-      slot[5] = HSum(sop);
-      for (int64_t j = 0; j < F; ++j) slot[6 + j] = HSum(gf[j]);
+      slot[2] = T(-0.5) * (s.o * sums[2]);
+      slot[3] = -(s.o * sums[3]);
+      slot[4] = T(-0.5) * (s.o * sums[4]);
+      slot[5] = sums[5];
+      for (int64_t j = 0; j < std::min<int64_t>(F, 2); ++j) slot[6 + j] = sums[6 + j];
+      for (int64_t j = 2; j < F; ++j) slot[6 + j] = HSum(gf[j]);
     }
   });
 
@@ -874,7 +1104,7 @@ void Jvp(int64_t n, int64_t F_, int64_t K, int W, int H, const T* means2d, const
   ScratchLease scratch;
   scratch->tile.resize(std::max<size_t>(scratch->tile.size(), pool.threads()));
   const TileLists lists = BuildTileLists(order, n, rects, tiles_x, tiles_y, *scratch, false);
-  const Splat<T>* splats = PrepareSplats(n, means2d, conics, opac, order, W, H, *scratch, pool);
+  const Splat<T>* splats = PrepareSplats(n, means2d, conics, opac, rects, W, H, *scratch, pool);
 
   // Per Gaussian and tangent, d power as a polynomial in (dx, dy):
   //   d power = A dx^2 + B dy^2 + C dx dy + D dx + E dy,
@@ -882,11 +1112,11 @@ void Jvp(int64_t n, int64_t F_, int64_t K, int W, int H, const T* means2d, const
   // tile loop reads one block.
   const int64_t S = 6 + F;
   T* coef = GrowAs<T>(scratch->slots, static_cast<size_t>(n * K * S));
+  unsigned char* coef_finite = Grow(scratch->flags, n);  // and the features
   const int64_t chunk = 4096;
   pool.For((n + chunk - 1) / chunk, [&](int, int64_t c) {
-    for (int64_t i = c * chunk; i < std::min(n, (c + 1) * chunk); ++i) {
-      const int32_t g = order[i];
-      if (g < 0) break;
+    for (int64_t g = c * chunk; g < std::min(n, (c + 1) * chunk); ++g) {  // index order, see PrepareSplats
+      if (ClampedRect(rects, g, tiles_x, tiles_y).empty()) continue;
       const T a = conics[3 * g], b = conics[3 * g + 1], cc = conics[3 * g + 2];
       for (int64_t k = 0; k < K; ++k) {
         const int64_t kg = k * n + g;
@@ -900,6 +1130,7 @@ void Jvp(int64_t n, int64_t F_, int64_t K, int W, int H, const T* means2d, const
         q[5] = t_opac[kg];
         for (int64_t j = 0; j < F; ++j) q[6 + j] = t_feats[kg * F + j];
       }
+      coef_finite[g] = AllFinite(coef + static_cast<int64_t>(g) * K * S, K * S) && AllFinite(feats + g * F, F);
     }
   });
 
@@ -913,7 +1144,6 @@ void Jvp(int64_t n, int64_t F_, int64_t K, int W, int H, const T* means2d, const
     const int tx = static_cast<int>(tile % tiles_x), ty = static_cast<int>(tile / tiles_x);
     const int x0 = tx * kTile, y0 = ty * kTile;
     const int x1 = std::min(x0 + kTile, W) - 1, y1 = std::min(y0 + kTile, H) - 1;
-    const V zero = {};
     alignas(64) T trans[kTilePixels];
     alignas(64) MI last_k[kTilePixels];
     std::fill(trans, trans + kTilePixels, T(1));
@@ -926,57 +1156,126 @@ void Jvp(int64_t n, int64_t F_, int64_t K, int W, int H, const T* means2d, const
         max_last = std::max(max_last, l);
       }
     const int64_t begin = lists.offsets[tile];
+    // Per window of the current splat, what the K tangents share: the monomials of
+    // d power weighted by rm = o G (0 where the clamp is active or the pixel not blended),
+    // gm = G likewise, and alpha, T, alpha T, 1 - alpha of the blended pixels (0, 0, 0, 1
+    // elsewhere).
+    struct Shared {
+      V rxx, ryy, rxy, rx, ry, gm, tb, al, om, w;
+      M use;
+    };
+    alignas(64) Shared sh[WindowList<T>::kMax];
+    int32_t shp[WindowList<T>::kMax];
+    WindowList<T> wl;
+    bool finite = true;  // of the tile state; see the backward
     for (int32_t kk = 0; kk < max_last; ++kk) {
       const int32_t g = lists.ids[begin + kk];
+      if (kk + 2 < max_last) {  // the splat after next's data, random in memory (K S numbers)
+        const int32_t gn = lists.ids[begin + kk + 2];
+        __builtin_prefetch(splats + gn);
+        __builtin_prefetch(feats + gn * F);
+        const char* cn = reinterpret_cast<const char*>(coef + static_cast<int64_t>(gn) * K * S);
+        for (int64_t b = 0; b < K * S * int64_t(sizeof(T)); b += 64) __builtin_prefetch(cn + b);
+      }
       const Splat<T> s = ClipToTile(splats[g], x0, y0, x1, y1);
       if (!s.live) continue;
+      const uint32_t windows = BuildWindows(s, x0, y0, wl);
+      if (!windows) continue;
       const T* f = feats + g * F;
       const T* cg = coef + static_cast<int64_t>(g) * K * S;
       const M kth = Bcast<M>(static_cast<MI>(kk));
-      for (int py = s.py0; py <= s.py1; ++py) {
-        int lo, hi, wx[2];
-        if (!s.RowSpan(py, &lo, &hi)) continue;
-        const T dy = T(py) - s.my;
-        for (int v = 0, nw = Windows(lo, hi, x0, wx); v < nw; ++v) {
-          const Window<T> win = EvalWindow(s, dy, wx[v], lo, hi);
-          const int p = (py - y0) * kTile + (wx[v] - x0);
-          // The forward's alpha here (same arithmetic, so the same thresholds), and which
-          // pixels it was blended into.
-          const V raw = s.o * win.gauss;
-          const V alpha = Min<T>(raw, T(kMaxAlpha));
-          const M use = win.span & (kth < Load<M>(last_k + p)) & ~(alpha < T(kMinAlpha));
-          if (!AnyLane(use)) continue;
-          const M pass = use & (raw <= T(kMaxAlpha));  // the clamp's derivative, as in the backward
-          const V gm = pass ? win.gauss : zero, rm = pass ? raw : zero;
-          const V t = Load<V>(trans + p);
-          const V al = use ? alpha : zero, tb = use ? t : zero;
-          const V w = al * tb, dx = win.dx;
-          for (int64_t k = 0; k < K; ++k) {
-            const T* q = cg + k * S;
-            const T A = q[0], Cy = q[2] * dy + q[3], By = (q[1] * dy + q[4]) * dy, dop = q[5];
-            T* dTk = dT + k * kTilePixels + p;
-            const V dal = dop * gm + rm * ((A * dx + Cy) * dx + By);
-            const V dtb = Load<V>(dTk);
-            const V dw = dal * tb + al * dtb;  // d (alpha T)
-            T* dak = dacc + k * F * kTilePixels + p;
-            for (int64_t j = 0; j < F; ++j) {
-              const V d = Load<V>(dak + j * kTilePixels);
-              Store(dak + j * kTilePixels, use ? d + (q[6 + j] * w + f[j] * dw) : d);
-            }
-            Store(dTk, use ? dtb * (T(1) - al) - tb * dal : dtb);
-          }
-          Store(trans + p, use ? tb * (T(1) - al) : t);
-        }
+      V fv[kF > 0 ? kF : 1];
+      for (int j = 0; j < kF; ++j) fv[j] = Bcast<V>(f[j]);
+      finite = finite && s.finite && coef_finite[g];
+      int nb = 0;
+      for (uint32_t m = windows; m; m &= m - 1) {
+        const int i = __builtin_ctz(m);
+        const Window<T> win = EvalWindow(s, wl, i);
+        const int p = wl.p[i];
+        // The forward's alpha here (same arithmetic, so the same thresholds), and which
+        // pixels it was blended into.
+        const V raw = s.o * win.gauss;
+        const V alpha = Min<T>(raw, T(kMaxAlpha));
+        M use = (kth < Load<M>(last_k + p)) & ~(alpha < T(kMinAlpha));
+        if (!finite) use &= SpanMask(wl, i);
+        if (!AnyLane(use)) continue;
+        const M pass = use & (raw <= T(kMaxAlpha));  // the clamp's derivative, as in the backward
+        const V rm = And(pass, raw), dx = win.dx, dy = Bcast<V>(wl.dy[i % kTile]);
+        const V t = Load<V>(trans + p);
+        Shared& b = sh[nb];
+        b.gm = And(pass, win.gauss);
+        b.rx = rm * dx;
+        b.ry = rm * dy;
+        b.rxx = b.rx * dx;
+        b.rxy = b.rx * dy;
+        b.ryy = b.ry * dy;
+        b.al = And(use, alpha);
+        b.tb = And(use, t);
+        b.om = T(1) - b.al;
+        b.w = b.al * b.tb;
+        b.use = use;
+        shp[nb++] = p;
+        Store(trans + p, use ? b.tb * b.om : t);
       }
+      auto push_tangents = [&](auto exact_tag) {
+        constexpr bool kExact = decltype(exact_tag)::value;
+        for (int64_t k = 0; k < K; ++k) {
+          const T* q = cg + k * S;
+          const T qxx = q[0], qyy = q[1], qxy = q[2], qx = q[3], qy = q[4], dop = q[5];
+          V qf[kF > 0 ? kF : 1];  // d features as vectors (kF = 4)
+          for (int j = 0; j < kF; ++j) qf[j] = Bcast<V>(q[6 + j]);
+          T* const dTk = dT + k * kTilePixels;
+          T* const dak = dacc + k * F * kTilePixels;
+          for (int i = 0; i < nb; ++i) {
+            const Shared& b = sh[i];
+            const int p = shp[i];
+            const V dal = dop * b.gm + qxx * b.rxx + qyy * b.ryy + qxy * b.rxy + qx * b.rx + qy * b.ry;
+            const V dtb = Load<V>(dTk + p);
+            const V dw = dal * b.tb + b.al * dtb;  // d (alpha T)
+            T* const dp = dak + p;
+            for (int64_t j = 0; j < F; ++j) {
+              T* dj = dp + j * kTilePixels;
+              const V d = Load<V>(dj);
+              const V nd = (d + (kF > 0 ? qf[j] : Bcast<V>(q[6 + j])) * b.w) + (kF > 0 ? fv[j] : Bcast<V>(f[j])) * dw;
+              Store(dj, kExact ? (b.use ? nd : d) : nd);
+            }
+            const V ndt = dtb * b.om - b.tb * dal;
+            Store(dTk + p, kExact ? (b.use ? ndt : dtb) : ndt);
+          }
+        }
+      };
+      // Finite tangents, features and state: the pixels not blended get dal = dw = w = 0,
+      // which leaves their tangents as they are.
+      if (finite) push_tangents(std::false_type{});
+      else push_tangents(std::true_type{});
     }
+    // Whole tile rows of float outputs, 64-byte aligned (W a multiple of 16), by streaming
+    // stores (K (F + 1) MB-sized planes, written once); the rest pixel by pixel.
+    const bool stream = std::is_same_v<T, float> && kF == 4 && x1 - x0 + 1 == kTile &&
+                        (reinterpret_cast<uintptr_t>(d_out) % 64) == 0 && (reinterpret_cast<uintptr_t>(d_alpha) % 64) == 0 &&
+                        W % kTile == 0 && HW % kTile == 0;
     for (int64_t k = 0; k < K; ++k)
-      for (int py = y0; py <= y1; ++py)
+      for (int py = y0; py <= y1; ++py) {
+        if (stream) {
+          const int p = (py - y0) * kTile;
+          const int64_t o = k * HW + static_cast<int64_t>(py) * W + x0;
+          alignas(64) T row[kTile * (kF > 0 ? kF : 1)], da[kTile];
+          for (int i = 0; i < kTile; ++i) {
+            da[i] = -dT[k * kTilePixels + p + i];
+            for (int j = 0; j < kF; ++j) row[i * kF + j] = dacc[(k * F + j) * kTilePixels + p + i];
+          }
+          StreamLine(d_alpha + o, da);
+          for (int c = 0; c < kF; ++c) StreamLine(d_out + o * F + c * kTile, row + c * kTile);
+          continue;
+        }
         for (int px = x0; px <= x1; ++px) {
           const int p = (py - y0) * kTile + (px - x0);
           const int64_t o = k * HW + static_cast<int64_t>(py) * W + px;
           d_alpha[o] = -dT[k * kTilePixels + p];
           for (int64_t j = 0; j < F; ++j) d_out[o * F + j] = dacc[(k * F + j) * kTilePixels + p];
         }
+      }
+    if (stream) StreamFence();
   });
 }
 

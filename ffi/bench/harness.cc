@@ -8,6 +8,7 @@
 //   python ffi/bench/dump_scene.py /tmp/scene.bin            # bench_render's 640x480, 50k scene
 //   UDGS_NUM_THREADS=1 valgrind --tool=callgrind /tmp/harness /tmp/scene.bin profile
 //   /tmp/harness /tmp/scene.bin time 20                      # wall-clock medians
+//   /tmp/harness /tmp/scene.bin dump /tmp/out.bin             # all outputs, for ffi/bench/compare.py
 //
 // "profile" runs each phase once between callgrind dumps (CALLGRIND_DUMP_STATS_AT), so that
 // `callgrind_annotate callgrind.out.PID.N` gives one instruction count per phase. The same
@@ -37,6 +38,18 @@ std::vector<T> Read(FILE* fh, size_t count) {
   return v;
 }
 
+template <typename X>
+struct AlignedAlloc {
+  using value_type = X;
+  AlignedAlloc() = default;
+  template <typename Y>
+  AlignedAlloc(const AlignedAlloc<Y>&) {}
+  X* allocate(size_t k) { return static_cast<X*>(std::aligned_alloc(64, (k * sizeof(X) + 63) / 64 * 64)); }
+  void deallocate(X* p, size_t) { std::free(p); }
+  bool operator==(const AlignedAlloc&) const { return true; }
+  bool operator!=(const AlignedAlloc&) const { return false; }
+};
+
 double Median(std::vector<double> v) {
   std::sort(v.begin(), v.end());
   return v[v.size() / 2];
@@ -63,8 +76,9 @@ int main(int argc, char** argv) {
        t_f = Read<float>(fh, K * n * F);
   fclose(fh);
 
-  std::vector<float> out(HW * F), final_t(HW), gm(2 * n), gc(3 * n), go(n), gf(F * n), d_out(K * HW * F),
-      d_alpha(K * HW);
+  // 64-byte aligned outputs, as XLA's buffers.
+  std::vector<float, AlignedAlloc<float>> out(HW * F), final_t(HW), gm(2 * n), gc(3 * n), go(n), gf(F * n),
+      d_out(K * HW * F), d_alpha(K * HW);
   std::vector<int32_t> last(HW), touched(n), order(n);
   auto forward = [&] {
     udgs::Forward<float, 4>(n, F, W, H, means2d.data(), conics.data(), opac.data(), feats.data(), depths.data(),
@@ -98,7 +112,12 @@ int main(int argc, char** argv) {
     udgs::Scratch scratch;
     auto lists = udgs::BuildTileLists(order.data(), n, rects.data(), tiles_x, tiles_y, scratch, false);
     CALLGRIND_DUMP_STATS_AT("binning");
+#ifdef UDGS_PREPARE_SPLATS_BY_RECTS  // kernels since kernel-speed: all Gaussians with a tile, in index order
+    udgs::PrepareSplats(n, means2d.data(), conics.data(), opac.data(), rects.data(), W, H, scratch, udgs::Pool(),
+                        feats.data(), F);
+#else
     udgs::PrepareSplats(n, means2d.data(), conics.data(), opac.data(), order.data(), W, H, scratch, udgs::Pool());
+#endif
     CALLGRIND_DUMP_STATS_AT("prepare");
     printf("intersections %ld\n", long(lists.offsets[tiles_x * tiles_y]));
 #endif
@@ -108,6 +127,13 @@ int main(int argc, char** argv) {
     CALLGRIND_DUMP_STATS_AT("backward");
     jvp();
     CALLGRIND_DUMP_STATS_AT("jvp");
+  } else if (mode == "dump") {  // every output, raw, for comparing two kernels
+    backward();
+    jvp();
+    FILE* o = fopen(argv[3], "wb");
+    auto put = [&](const auto& v) { fwrite(v.data(), sizeof(v[0]), v.size(), o); };
+    put(out), put(final_t), put(last), put(touched), put(gm), put(gc), put(go), put(gf), put(d_out), put(d_alpha);
+    fclose(o);
   } else {
     const int reps = argc > 3 ? std::atoi(argv[3]) : 20;
     auto timeit = [&](auto&& fn) {
