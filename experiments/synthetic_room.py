@@ -1,7 +1,8 @@
 """A synthetic TUM sequence with fr3_teddy's camera motion: is the tracker's lag ours or the data's?
 
     python -m experiments.synthetic_room OUT_DIR [--frames 100] [--seed 0]
-        [--motion-blur F] [--rolling-shutter R] [--name NAME]
+        [--motion-blur F] [--rolling-shutter R] [--view-dependence K] [--exposure-drift A]
+        [--kinect-depth] [--name NAME]
     python -m experiments.tum --seq OUT_DIR/rgbd_dataset_freiburg3_synthroom --max-frames 100
 
 A room of Gaussians (a closed box: textured back wall 3 m away, side walls, floor, a box, and a 'bear': an ellipsoid
@@ -26,7 +27,14 @@ over an exposure of ``F`` frame intervals centred on the timestamp; ``--rolling-
 reads the rows out over ``R`` frame intervals (the top row earliest; the timestamp is the
 middle row's). Poses between frames are interpolated from the neighbouring ground truth
 (rotation along the geodesic, translation linearly); the depth stays exact at the
-timestamp's pose, and groundtruth.txt holds the timestamps' poses.
+timestamp's pose, and groundtruth.txt holds the timestamps' poses. ``--view-dependence K``
+gives every Gaussian a colour that changes with the direction it is seen from (a gloss
+lobe: ``c (1 + K cos(angle to its own random axis))``, what a map without spherical
+harmonics cannot hold); ``--exposure-drift A`` scales each frame's colour by a slow gain
+``1 + A sin(2 pi t / 4 s)`` (auto exposure). ``--kinect-depth`` turns the exact depth into
+a structured-light sensor's: disparity ``d = b f / z`` (``b f`` = 0.075 m x 580 px) with
+Gaussian noise of 0.06 px and quantised to 1/8 px (Khoshelham & Elberink 2012: about 1.5 mm
+at 1 m, 5 cm at 6 m), seeded per frame.
 """
 from __future__ import annotations
 
@@ -118,8 +126,29 @@ def pose_at(Ts: np.ndarray, k: int, s: float) -> np.ndarray:
     return T
 
 
+KINECT_BF = 0.075 * 580.0  # baseline (m) x focal length (px)
+
+
+def kinect(depth: np.ndarray, rng: np.random.Generator, sigma_px: float = 0.06, step_px: float = 0.125) -> np.ndarray:
+    """Exact depth (m; 0 = none) as a structured-light sensor measures it: noise and
+    quantisation in disparity ``b f / z``, so the error grows as ``z^2``."""
+    ok = depth > 0
+    d = KINECT_BF / np.where(ok, depth, 1.0)
+    d = np.round((d + sigma_px * rng.standard_normal(d.shape)) / step_px) * step_px
+    return np.where(ok & (d > 0), KINECT_BF / np.maximum(d, 1e-6), 0.0)
+
+
+def view_colors(sc: dict, axes: np.ndarray, T_wc: np.ndarray, k: float) -> np.ndarray:
+    """``[N, 3]`` colours seen from the camera at ``T_wc``: ``c (1 + k cos theta)``, theta the
+    angle between the Gaussian's ``axes`` row and its direction to the camera."""
+    to_cam = T_wc[:3, 3][None, :] - sc["means"]
+    to_cam /= np.linalg.norm(to_cam, axis=1, keepdims=True) + 1e-12
+    return np.clip(sc["colors"] * (1.0 + k * np.sum(to_cam * axes, axis=1, keepdims=True)), 0.0, 1.0).astype(np.float32)
+
+
 def write(out: Path, frames: int, seed: int = 0, motion_blur: float = 0.0, rolling_shutter: float = 0.0,
-          name: str = NAME) -> Path:
+          name: str = NAME, view_dependence: float = 0.0, exposure_drift: float = 0.0,
+          kinect_depth: bool = False) -> Path:
     import jax.numpy as jnp
 
     from udgs_jax.data.trajectory import rotmat_to_quat_xyzw_np
@@ -133,8 +162,14 @@ def write(out: Path, frames: int, seed: int = 0, motion_blur: float = 0.0, rolli
     (seq / "rgb").mkdir(parents=True, exist_ok=True)
     (seq / "depth").mkdir(exist_ok=True)
     rgb_l, dep_l, gt_l = ["# color images"], ["# depth maps"], ["# timestamp tx ty tz qx qy qz qw"]
-    view = lambda T: render(sc["means"], sc["scales"], sc["quats"], sc["colors"], sc["opacities"], cam,  # noqa: E731
-                            jnp.asarray(np.linalg.inv(T), jnp.float32))
+    axes = np.random.default_rng(seed + 1).normal(size=(len(sc["means"]), 3))
+    axes /= np.linalg.norm(axes, axis=1, keepdims=True)
+
+    def view(T):
+        cols = sc["colors"] if view_dependence == 0 else view_colors(sc, axes, T, view_dependence)
+        return render(sc["means"], sc["scales"], sc["quats"], cols, sc["opacities"], cam,
+                      jnp.asarray(np.linalg.inv(T), jnp.float32))
+
     n_blur = 1 if motion_blur <= 0 else 9  # exposure samples
     n_rows = 1 if rolling_shutter <= 0 else 8  # row bands read out one after another
     H = cam.height
@@ -142,6 +177,8 @@ def write(out: Path, frames: int, seed: int = 0, motion_blur: float = 0.0, rolli
         o = view(T_wc)
         a = np.asarray(o.alpha)
         depth = np.where(a > 0.5, np.asarray(o.depth) / np.maximum(a, 1e-6), 0.0)
+        if kinect_depth:
+            depth = kinect(depth, np.random.default_rng(seed * 100003 + k))
         color = np.asarray(o.color, np.float64)
         if n_blur > 1 or n_rows > 1:
             color = np.zeros_like(color)
@@ -151,6 +188,8 @@ def write(out: Path, frames: int, seed: int = 0, motion_blur: float = 0.0, rolli
                 for e in range(n_blur):
                     t_exp = motion_blur * ((e + 0.5) / n_blur - 0.5) if n_blur > 1 else 0.0
                     color[r0:r1] += np.asarray(view(pose_at(Ts, k, t_row + t_exp)).color)[r0:r1] / n_blur
+        if exposure_drift:
+            color = color * (1.0 + exposure_drift * np.sin(2 * np.pi * (t - ts[0]) / 4.0))
         rgb = (np.clip(color, 0, 1) * 255).round().astype(np.uint8)
         cv2.imwrite(str(seq / f"rgb/{t:.6f}.png"), rgb[..., ::-1])
         cv2.imwrite(str(seq / f"depth/{t:.6f}.png"), np.round(depth * 5000.0).astype(np.uint16))
@@ -175,11 +214,18 @@ def main(argv=None) -> int:
                    help="exposure time in frame intervals (colour averaged over it; 0 = none)")
     p.add_argument("--rolling-shutter", type=float, default=0.0, metavar="R",
                    help="row readout time in frame intervals, top row first (0 = global shutter)")
+    p.add_argument("--view-dependence", type=float, default=0.0, metavar="K",
+                   help="colour gain 1 + K cos(angle) per Gaussian and view (0 = Lambertian)")
+    p.add_argument("--exposure-drift", type=float, default=0.0, metavar="A",
+                   help="per-frame colour gain 1 + A sin(2 pi t / 4 s) (0 = fixed exposure)")
+    p.add_argument("--kinect-depth", action="store_true",
+                   help="structured-light depth: disparity noise and 1/8 px quantisation (else exact)")
     p.add_argument("--name", default=NAME, help="the sequence folder's name")
     a = p.parse_args(argv)
     if not (0 <= a.motion_blur <= 1 and 0 <= a.rolling_shutter <= 1):
         p.error("--motion-blur and --rolling-shutter must be in [0, 1] frame intervals")
-    print(write(Path(a.out), a.frames, a.seed, a.motion_blur, a.rolling_shutter, a.name))
+    print(write(Path(a.out), a.frames, a.seed, a.motion_blur, a.rolling_shutter, a.name, a.view_dependence,
+                a.exposure_drift, a.kinect_depth))
     return 0
 
 

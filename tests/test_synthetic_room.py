@@ -36,3 +36,28 @@ def test_pose_at_frames_and_between():
 def test_pose_at_clamps_at_the_ends(k, s):
     Ts = _poses()
     np.testing.assert_allclose(pose_at(Ts, k, s), Ts[k])
+
+
+def test_view_colors_follow_the_viewing_direction():
+    from experiments.synthetic_room import view_colors
+
+    sc = {"means": np.zeros((2, 3)), "colors": np.full((2, 3), 0.5, np.float32)}
+    axes = np.array([[0.0, 0.0, -1.0], [0.0, 0.0, 1.0]])
+    T = np.eye(4)
+    T[:3, 3] = [0.0, 0.0, -2.0]  # the camera on the -z side of both Gaussians
+    c = view_colors(sc, axes, T, 0.2)
+    np.testing.assert_allclose(c[0], 0.6, atol=1e-6)  # seen along its axis: brighter
+    np.testing.assert_allclose(c[1], 0.4, atol=1e-6)  # from behind it: darker
+    np.testing.assert_allclose(view_colors(sc, axes, T, 0.0), sc["colors"])
+
+
+def test_kinect_depth_error_grows_as_z_squared():
+    from experiments.synthetic_room import kinect
+
+    rng = np.random.default_rng(0)
+    for z, lo, hi in ((1.0, 0.5e-3, 4e-3), (4.0, 1.5e-2, 6e-2)):
+        d = kinect(np.full((200, 200), z), rng)
+        err = np.std(d - z)
+        assert lo < err < hi, (z, err)
+        assert abs(np.mean(d) - z) < 0.1 * err + 1e-4  # zero-mean to first order
+    assert (kinect(np.zeros((4, 4)), rng) == 0).all()
