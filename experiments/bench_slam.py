@@ -74,13 +74,10 @@ def bench_once(args) -> dict:
     from udgs_jax.slam import run
     from udgs_jax.slam.config import load_config
 
-    compile_s = [0.0, 0]
     per_program: dict = {}  # fun_name -> [seconds traced + compiled, compilations]
 
     def on_event(event: str, duration: float, **kw) -> None:
         if event in ("/jax/core/compile/backend_compile_duration", "/jax/core/compile/jaxpr_trace_duration"):
-            compile_s[0] += duration
-            compile_s[1] += event.endswith("backend_compile_duration")
             e = per_program.setdefault(str(kw.get("fun_name", "?")), [0.0, 0])
             e[0] += duration
             e[1] += event.endswith("backend_compile_duration")
@@ -114,11 +111,11 @@ def bench_once(args) -> dict:
         "sequence": seq.name.replace("rgbd_dataset_", ""), "resolution": f"{res.camera.width}x{res.camera.height}",
         "frames": n, "depth": args.depth, "config": (args.name or _config_name(args))
         + (", warm compile cache" if os.environ.get("UDGS_JAX_COMPILE_CACHE", "off") != "off" else ""),
-        "fps": n / wall, "fps_steady": 1.0 / statistics.median(steady), "compile_s": compile_s[0],
-        "compiles": compile_s[1],
+        "fps": n / wall, "fps_steady": 1.0 / statistics.median(steady), "compile_s": sum(v[0] for v in per_program.values()),
+        "compiles": sum(v[1] for v in per_program.values()),
         "track_ms": 1e3 * st["time_track_s"] / n, "map_ms": 1e3 * st["time_map_s"] / n,
         "host_ms": 1e3 * st["time_host_s"] / n, "depth_ms": 1e3 * st["time_depth_s"] / n,
-        "refine_s": st.get("time_refine_s", float("nan")),
+        "refine_s": st["time_refine_s"],
         # where the compile time goes: the programs that cost most, (name, seconds, compilations)
         "compile_top": [(k, round(v[0], 2), v[1]) for k, v in sorted(per_program.items(), key=lambda kv: -kv[1][0])[:10]],
         "keyframes": st["keyframes"], "gaussians": st["gaussians"],

@@ -277,7 +277,8 @@ def execute(spec: RunSpec, repo: str, timeout: Optional[float] = None) -> dict:
 
 
 SUMMARY_KEYS = ("frames", "resolution", "depth", "filter", "ate_sim3_all_cm", "ate_se3_all_cm", "ate_sim3_keyframes_cm",
-                "sim3_scale_all", "rpe_ratio_1frame", "ate_se3_tracked_cm", "sim3_scale_tracked", "rpe_ratio_1frame_tracked", "psnr", "ssim", "lpips", "psnr_kf", "ssim_kf", "lpips_kf", "fps",
+                "sim3_scale_all", "rpe_ratio_1frame", "ate_se3_tracked_cm", "sim3_scale_tracked",
+                "rpe_ratio_1frame_tracked", "psnr", "ssim", "lpips", "psnr_kf", "ssim_kf", "lpips_kf", "fps",
                 "wall_s", "keyframes", "gaussians")
 
 

@@ -114,16 +114,12 @@ def teddy_motion(frames: int) -> tuple[np.ndarray, np.ndarray]:
 def pose_at(Ts: np.ndarray, k: int, s: float) -> np.ndarray:
     """T_wc at ``s`` frame intervals from frame ``k`` (``|s| <= 1``), interpolated toward the
     neighbouring frame (clamped at the ends of the sequence)."""
+    from udgs_jax.geometry import interpolate_pose_np
+
     j = min(max(k + (1 if s > 0 else -1), 0), len(Ts) - 1)
-    a = abs(s)
-    if j == k or a == 0:
+    if j == k or s == 0:
         return Ts[k]
-    Ra, Rb = Ts[k][:3, :3], Ts[j][:3, :3]
-    rvec = cv2.Rodrigues(np.ascontiguousarray(Ra.T @ Rb))[0]
-    T = np.eye(4)
-    T[:3, :3] = Ra @ cv2.Rodrigues(a * rvec)[0]
-    T[:3, 3] = (1 - a) * Ts[k][:3, 3] + a * Ts[j][:3, 3]
-    return T
+    return interpolate_pose_np(Ts[k], Ts[j], abs(s))
 
 
 KINECT_BF = 0.075 * 580.0  # baseline (m) x focal length (px)

@@ -55,9 +55,9 @@ def _depth_colormap(d: np.ndarray) -> np.ndarray:
 
 
 def trajectory_metrics(result, gt) -> dict:
-    """ATE (SE(3) and Sim(3), all frames and keyframes), Sim(3) scale, and RPE over 1 frame
-    and 1 second with the 1-frame RPE ratio (translation RPE / RMS true per-frame motion,
-    as ../shared/peers/ate.py reports for the peers)."""
+    """ATE (SE(3) and Sim(3); all frames, keyframes, and the poses as tracked), Sim(3)
+    scale, and RPE over 1 frame and 1 second with the 1-frame RPE ratio (translation RPE /
+    RMS true per-frame motion, as ../shared/peers/ate.py reports for the peers)."""
     from udgs_jax.data.trajectory import Trajectory
     from udgs_jax.eval import associate_trajectories, ate, rpe
 
@@ -68,7 +68,12 @@ def trajectory_metrics(result, gt) -> dict:
     est = Trajectory(result.timestamps[posed], result.poses_c2w[posed])
     kf = result.kf_frames
     est_kf = Trajectory(result.timestamps[kf], result.poses_c2w[kf])
-    for name, tr in (("all", est), ("keyframes", est_kf)):
+    # 'tracked': the poses as the tracker returned them, before mapping and the closing
+    # bundle adjustment refined them, so that the tracker's own lag (its scale) is seen apart
+    tracked = np.asarray(result.tracked_c2w)
+    tposed = posed & np.isfinite(tracked).all(axis=(1, 2))
+    est_t = Trajectory(result.timestamps[tposed], tracked[tposed])
+    for name, tr in (("all", est), ("keyframes", est_kf), ("tracked", est_t)):
         for al in ("se3", "sim3"):
             try:
                 r = ate(tr, gt, align=al, max_diff=0.02)
@@ -86,28 +91,13 @@ def trajectory_metrics(result, gt) -> dict:
         step = np.sqrt(np.mean(np.sum(np.diff(gt.positions[ig], axis=0) ** 2, axis=1)))
         m.update(rpe_1frame_trans_cm=100 * r1.trans_rmse, rpe_1frame_rot_deg=r1.rot_rmse,
                  rpe_ratio_1frame=r1.trans_rmse / max(step, 1e-12), gt_motion_per_frame_cm=100 * step)
+        m["rpe_ratio_1frame_tracked"] = rpe(est_t, gt, delta=1, max_diff=0.02).trans_rmse / max(step, 1e-12)
         d1s = max(1, int(round(1.0 / max(dt, 1e-6))))
         if len(ie) > d1s:
             rs = rpe(est, gt, delta=d1s, max_diff=0.02)
             m.update(rpe_1s_trans_cm=100 * rs.trans_rmse, rpe_1s_rot_deg=rs.rot_rmse, rpe_1s_frames=d1s)
     except Exception as e:
         m["rpe_error"] = str(e)
-    # The poses as the tracker returned them, before mapping and the closing bundle
-    # adjustment refined them: the tracker's own lag (its Sim(3) scale) is seen apart.
-    tracked = np.asarray(result.tracked_c2w)
-    tposed = posed & np.isfinite(tracked).all(axis=(1, 2))
-    try:
-        est_t = Trajectory(result.timestamps[tposed], tracked[tposed])
-        for al in ("se3", "sim3"):
-            r = ate(est_t, gt, align=al, max_diff=0.02)
-            m[f"ate_{al}_tracked_cm"] = 100 * r.rmse
-            if al == "sim3":
-                m["sim3_scale_tracked"] = r.scale
-        r1 = rpe(est_t, gt, delta=1, max_diff=0.02)
-        if "gt_motion_per_frame_cm" in m:
-            m["rpe_ratio_1frame_tracked"] = 100 * r1.trans_rmse / max(m["gt_motion_per_frame_cm"], 1e-12)
-    except Exception as e:  # too few pairs
-        m["ate_tracked_error"] = str(e)
     return m
 
 

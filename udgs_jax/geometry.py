@@ -239,3 +239,16 @@ def pose_from_tum(tx: float, ty: float, tz: float, qx: float, qy: float, qz: flo
     T[:3, :3] = quat_wxyz_to_rotmat_np(np.array([qw, qx, qy, qz]))
     T[:3, 3] = [tx, ty, tz]
     return T
+
+
+def interpolate_pose_np(Ta: np.ndarray, Tb: np.ndarray, t: float) -> np.ndarray:
+    """float64 4x4 pose a fraction ``t`` of the way from ``Ta`` to ``Tb`` (host side):
+    rotation along the geodesic, translation linearly (``t = 0``: ``Ta``; ``1``: ``Tb``)."""
+    import cv2
+
+    Ra, Rb = Ta[:3, :3], Tb[:3, :3]
+    rvec = cv2.Rodrigues(np.ascontiguousarray(Ra.T @ Rb))[0]
+    T = np.eye(4)
+    T[:3, :3] = Ra @ cv2.Rodrigues(t * rvec)[0]
+    T[:3, 3] = (1 - t) * Ta[:3, 3] + t * Tb[:3, 3]
+    return T

@@ -25,14 +25,13 @@ import logging
 import time
 from typing import Optional
 
-import cv2
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from udgs_jax import gaussians as G
 from udgs_jax.data.tum import Frame
-from udgs_jax.geometry import Camera
+from udgs_jax.geometry import Camera, interpolate_pose_np
 from udgs_jax.seeding import insertion_mask
 from udgs_jax.slam import keyframes as KF
 from udgs_jax.slam.config import SlamConfig
@@ -322,12 +321,7 @@ def carry_corrections(poses_c2w: np.ndarray, kf_frames, kf_before_c2w: np.ndarra
             Wf = W[min(b, len(kf) - 1)]
         else:
             a = b - 1
-            t = (f - kf[a]) / (kf[b] - kf[a])
-            Ra, Rb = W[a, :3, :3], W[b, :3, :3]
-            rvec = cv2.Rodrigues(np.ascontiguousarray(Ra.T @ Rb))[0]
-            Wf = np.eye(4)
-            Wf[:3, :3] = Ra @ cv2.Rodrigues(t * rvec)[0]
-            Wf[:3, 3] = (1 - t) * W[a, :3, 3] + t * W[b, :3, 3]
+            Wf = interpolate_pose_np(W[a], W[b], (f - kf[a]) / (kf[b] - kf[a]))
         out[f] = Wf @ out[f]
     return out
 

@@ -72,26 +72,38 @@ def covariance3d(scales: jnp.ndarray, quats: jnp.ndarray) -> jnp.ndarray:
 
 
 def _camera_points(means, scales, quats, opacities, T_cw):
-    """Camera-frame centres and the culling both projections share.
+    """Camera-frame centres, Gaussian axes and the culling both projections share, as [N]
+    components (structure of arrays).
 
-    Returns ``(pc [N, 3], in_front [N] bool, safe_pc, safe_scales, safe_quats)``: culled
-    Gaussians (non-finite, or not in front of the near plane) are replaced by a harmless
-    point, scale and rotation, so that neither the values nor the gradients of the live
-    ones are polluted by inf/NaN through ``jnp.where``.
+    Returns ``(in_front [N] bool, (x, y, z), (s0, s1, s2), Rq)`` with ``Rq[i][k]`` the
+    entries of the (normalised) quaternion's rotation: culled Gaussians (non-finite, or not
+    in front of the near plane) are replaced by a harmless point, scale and rotation, so
+    that neither the values nor the gradients of the live ones are polluted by inf/NaN
+    through ``jnp.where``. Components, not [N, 3] arrays: XLA's CPU code for arrays with a
+    minor axis of 3 and batched 3x3 products is several times slower than these fused
+    loops, and the projection runs over every slot of the map's capacity, active or not
+    (experiments/results/speed.md).
     """
-    dtype = means.dtype
-    pc = means @ T_cw[:3, :3].T + T_cw[:3, 3]
-    finite = (
-        jnp.all(jnp.isfinite(pc), axis=-1)
-        & jnp.all(jnp.isfinite(scales), axis=-1)
-        & jnp.all(jnp.isfinite(quats), axis=-1)
-        & jnp.isfinite(opacities)
-    )
-    in_front = finite & (pc[:, 2] > NEAR_PLANE)
-    safe_pc = jnp.where(in_front[:, None], pc, jnp.array([0.0, 0.0, 1.0], dtype))
-    safe_scales = jnp.where(in_front[:, None], scales, jnp.ones_like(scales))
-    safe_quats = jnp.where(in_front[:, None], quats, jnp.array([1.0, 0.0, 0.0, 0.0], dtype))
-    return pc, in_front, safe_pc, safe_scales, safe_quats
+    R, t = T_cw[:3, :3], T_cw[:3, 3]
+    mx, my, mz = means[:, 0], means[:, 1], means[:, 2]
+    px = R[0, 0] * mx + R[0, 1] * my + R[0, 2] * mz + t[0]
+    py = R[1, 0] * mx + R[1, 1] * my + R[1, 2] * mz + t[1]
+    pz = R[2, 0] * mx + R[2, 1] * my + R[2, 2] * mz + t[2]
+    s0, s1, s2 = scales[:, 0], scales[:, 1], scales[:, 2]
+    qw, qx, qy, qz = quats[:, 0], quats[:, 1], quats[:, 2], quats[:, 3]
+    finite = functools.reduce(jnp.logical_and, [jnp.isfinite(v) for v in (px, py, pz, s0, s1, s2, qw, qx, qy, qz,
+                                                                            opacities)])
+    in_front = finite & (pz > NEAR_PLANE)
+    x, y, z = jnp.where(in_front, px, 0.0), jnp.where(in_front, py, 0.0), jnp.where(in_front, pz, 1.0)
+    s0, s1, s2 = (jnp.where(in_front, v, 1.0) for v in (s0, s1, s2))
+    qw = jnp.where(in_front, qw, 1.0)
+    qx, qy, qz = (jnp.where(in_front, v, 0.0) for v in (qx, qy, qz))
+    inv_n = 1.0 / jnp.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+    qw, qx, qy, qz = qw * inv_n, qx * inv_n, qy * inv_n, qz * inv_n
+    Rq = ((1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qw * qz), 2 * (qx * qz + qw * qy)),
+          (2 * (qx * qy + qw * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qw * qx)),
+          (2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy)))
+    return in_front, (x, y, z), (s0, s1, s2), Rq
 
 
 def project(
@@ -119,32 +131,9 @@ def project(
     Returns:
         :class:`Projected`; float fields share the inputs' dtype.
     """
-    R, t = T_cw[:3, :3], T_cw[:3, 3]
-    # Everything below is [N]-wise arithmetic on the components (structure of arrays):
-    # XLA's CPU code for [N, 3] arrays and batched 3x3 products is several times slower
-    # than these fused loops, and the projection runs over every slot of the map's
-    # capacity, active or not (measured: 17.2 -> 13.7 ms forward, 23.8 -> 16.6 ms
-    # forward+backward for 65536 slots).
-    mx, my, mz = means[:, 0], means[:, 1], means[:, 2]
-    px = R[0, 0] * mx + R[0, 1] * my + R[0, 2] * mz + t[0]
-    py = R[1, 0] * mx + R[1, 1] * my + R[1, 2] * mz + t[1]
-    pz = R[2, 0] * mx + R[2, 1] * my + R[2, 2] * mz + t[2]
-    s0, s1, s2 = scales[:, 0], scales[:, 1], scales[:, 2]
-    qw, qx, qy, qz = quats[:, 0], quats[:, 1], quats[:, 2], quats[:, 3]
-    finite = functools.reduce(jnp.logical_and, [jnp.isfinite(v) for v in (px, py, pz, s0, s1, s2, qw, qx, qy, qz,
-                                                                            opacities)])
-    # culled Gaussians get a harmless point, scale and rotation (as _camera_points), so that
-    # neither the values nor the gradients of the live ones see inf/NaN through jnp.where
-    in_front = finite & (pz > NEAR_PLANE)
-    x, y, z = jnp.where(in_front, px, 0.0), jnp.where(in_front, py, 0.0), jnp.where(in_front, pz, 1.0)
-    s0, s1, s2 = (jnp.where(in_front, v, 1.0) for v in (s0, s1, s2))
-    qw = jnp.where(in_front, qw, 1.0)
-    qx, qy, qz = (jnp.where(in_front, v, 0.0) for v in (qx, qy, qz))
-    inv_n = 1.0 / jnp.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-    qw, qx, qy, qz = qw * inv_n, qx * inv_n, qy * inv_n, qz * inv_n
-    r00, r01, r02 = 1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qw * qz), 2 * (qx * qz + qw * qy)
-    r10, r11, r12 = 2 * (qx * qy + qw * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qw * qx)
-    r20, r21, r22 = 2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy)
+    R = T_cw[:3, :3]
+    in_front, (x, y, z), (s0, s1, s2), ((r00, r01, r02), (r10, r11, r12), (r20, r21, r22)) = _camera_points(
+        means, scales, quats, opacities, T_cw)
     inv_z = 1.0 / z
 
     tan_x, tan_y = cam.tan_half_fov
@@ -222,19 +211,17 @@ def project_pose_tangents(
     rho, theta = tangents[:, :3], tangents[:, 3:]
     R = T_cw[:3, :3]
     # The primal intermediates, recomputed exactly as project() does (XLA shares them).
-    _, in_front, safe_pc, safe_scales, safe_quats = _camera_points(means, scales, quats, opacities, T_cw)
-    x, y, z = safe_pc[:, 0], safe_pc[:, 1], safe_pc[:, 2]
+    in_front, (x, y, z), sc, Rq = _camera_points(means, scales, quats, opacities, T_cw)
     inv_z = 1.0 / z
     tan_x, tan_y = cam.tan_half_fov
     qx, qy = x * inv_z, y * inv_z
     tx = jnp.clip(qx, -1.3 * tan_x, 1.3 * tan_x) * z
     ty = jnp.clip(qy, -1.3 * tan_y, 1.3 * tan_y) * z
-    M = quat_to_rotmat(safe_quats) * safe_scales[:, None, :]
 
     # Everything below is [K, N] (or [N], [K, 1]) arrays of scalar components: XLA's CPU
     # backend fuses such elementwise chains into one loop, where [K, N, 3] arrays with a
     # minor axis of 3 and small reductions ran no faster than autodiff (measured).
-    Mc = [[M[:, i, k] for k in range(3)] for i in range(3)]
+    Mc = [[Rq[i][k] * sc[k] for k in range(3)] for i in range(3)]  # M = Rq diag(s)
     col = lambda v, i: v[:, i:i + 1]  # noqa: E731  [K, 1]
     r_x, r_y, r_z, t_x, t_y, t_z = (col(rho, 0), col(rho, 1), col(rho, 2), col(theta, 0), col(theta, 1), col(theta, 2))
     live = in_front[None, :]
