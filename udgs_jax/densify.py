@@ -46,6 +46,7 @@ def densify(
     max_new: int = 0,
     kf_id: int = -1,
     frame: int = 0,
+    growth: int = 2,
 ) -> tuple[G.GaussianMap, DensifyInfo, bool]:
     """Clone or split the Gaussians whose average view-space gradient exceeds ``grad_thresh``.
 
@@ -58,6 +59,7 @@ def densify(
         min_count: only Gaussians seen in at least this many renders since the last call.
         max_new: at most this many new Gaussians (the largest gradients first; 0 = no cap).
         kf_id, frame: bookkeeping written to the new Gaussians.
+        growth: capacity factor when the map is full (:func:`udgs_jax.gaussians.insert`).
     Returns:
         ``(map, DensifyInfo, grown)``: the statistics are zeroed; ``grown`` when the
         capacity had to double (the caller re-sizes its optimiser state).
@@ -91,6 +93,6 @@ def densify(
                 new[k].append(d[k][split])
     new = {k: np.concatenate(v, 0) for k, v in new.items()}
     g = G.remove(g, np.isin(np.arange(g.capacity), split))
-    g, slots, grown = G.insert(g, new, kf_id, frame)
+    g, slots, grown = G.insert(g, new, kf_id, frame, growth=growth)
     g = g.replace(grad2d_sum=g.grad2d_sum * 0, grad2d_count=g.grad2d_count * 0)
     return g, DensifyInfo(int(len(clone)), int(len(split)), slots), grown

@@ -6,7 +6,7 @@ are culled by the renderer through a NaN opacity: culled Gaussians contribute no
 get zero gradients, and ``jnp.where`` keeps NaN out of the parameters' gradients.
 
 Host-side editing (insertion, pruning, growth) happens at keyframes on numpy copies; the
-jitted steps only see fixed shapes. Growth doubles the capacity (one re-jit) and is logged.
+jitted steps only see fixed shapes. Growth multiplies the capacity (one re-jit) and is logged.
 """
 from __future__ import annotations
 
@@ -137,18 +137,21 @@ def reset_rows(tree, capacity: int, rows: np.ndarray):
     return jax.tree.map(f, tree)
 
 
-def insert(g: GaussianMap, new: dict, kf_id: int, frame: int) -> tuple[GaussianMap, np.ndarray, bool]:
-    """Put ``new`` Gaussians into free slots, doubling the capacity as often as needed.
+def insert(g: GaussianMap, new: dict, kf_id: int, frame: int, growth: int = 2) -> tuple[GaussianMap, np.ndarray, bool]:
+    """Put ``new`` Gaussians into free slots, multiplying the capacity by ``growth`` as often
+    as needed (each new capacity is one more compilation of every jitted step).
 
     Returns ``(map, slots, grown)``; nothing is ever dropped.
     """
+    if int(growth) < 2:
+        raise ValueError(f"capacity growth factor must be an integer >= 2, got {growth!r}")
     m = len(new["means"])
     active = np.asarray(g.active)
     free = np.flatnonzero(~active)
     grown = False
     while len(free) < m:
         old = g.capacity
-        g = grow(g, 2 * old)
+        g = grow(g, int(growth) * old)
         log.info("Gaussian map full (%d active + %d new): capacity %d -> %d", int(active.sum()), m, old, g.capacity)
         grown = True
         active = np.asarray(g.active)

@@ -140,8 +140,10 @@ map_alpha_depth: 0.0
 map_coverage_weight: 0.5
 # Weight of the D-SSIM term in the mapping colour loss, (1 - w) L1 + w (1 - SSIM) (3DGS uses 0.2; 0 = the paper's L1).
 map_ssim_weight: 0.2
-# Initial Gaussian capacity (static shapes); doubled (with one re-jit) when full.
+# Initial Gaussian capacity (static shapes); multiplied by capacity_growth (with one re-jit of each step) when full.
 capacity: 16384
+# Factor by which a full Gaussian map grows (an integer >= 2). Each new capacity compiles every jitted step again: 4 measured faster than 2 on fr3_teddy 200 frames (1.46 -> 1.55 FPS end to end, compilation 26.6 -> 19.0 s; experiments/results/speed.md), the same where the map never fills.
+capacity_growth: 4
 # Initial keyframe-buffer capacity; doubled when full.
 kf_capacity: 32
 # Largest seeding cell in pixels: new Gaussians come from a quadtree of cells (udgs_jax/seeding.py), one Gaussian per cell.

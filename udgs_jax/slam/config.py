@@ -126,7 +126,8 @@ DOCS: dict[str, str] = {
     "(3DGS uses 0.2; 0 = the paper's L1).",
     "map_coverage_weight": "Weight (metres per unit) of the coverage term mean(1 - alpha) on valid-depth pixels in mapping.",
     # -- Gaussians ----------------------------------------------------------------------
-    "capacity": "Initial Gaussian capacity (static shapes); doubled (with one re-jit) when full.",
+    "capacity": "Initial Gaussian capacity (static shapes); multiplied by capacity_growth (with one re-jit of each step) when full.",
+    "capacity_growth": "Factor by which a full Gaussian map grows (an integer >= 2). Each new capacity compiles every jitted step again: 4 measured faster than 2 on fr3_teddy 200 frames (1.46 -> 1.55 FPS end to end, compilation 26.6 -> 19.0 s; experiments/results/speed.md), the same where the map never fills.",
     "kf_capacity": "Initial keyframe-buffer capacity; doubled when full.",
     "insert_cell_max": "Largest seeding cell in pixels: new Gaussians come from a quadtree of cells "
     "(udgs_jax/seeding.py), one Gaussian per cell.",
@@ -233,6 +234,7 @@ class SlamConfig:
     map_ssim_weight: float = 0.2
 
     capacity: int = 16384
+    capacity_growth: int = 4
     kf_capacity: int = 32
     insert_cell_max: int = 4
     insert_cell_min: int = 2
@@ -284,6 +286,8 @@ class SlamConfig:
         for k in ("track_iters", "init_iters", "map_iters_kf", "map_iters_frame", "final_refine_iters", "capacity", "kf_capacity"):
             if getattr(self, k) < 0:
                 raise ValueError(f"{k} must be >= 0")
+        if not (isinstance(self.capacity_growth, int) and self.capacity_growth >= 2):
+            raise ValueError(f"capacity_growth must be an integer >= 2, got {self.capacity_growth!r}")
 
     def replace(self, **kw: Any) -> "SlamConfig":
         return dataclasses.replace(self, **kw)

@@ -131,6 +131,7 @@ def densify_at_keyframe(state: SlamState, T_cw: np.ndarray, frame_idx: int, slot
     gmap, dinfo, grown = densify(
         state.gmap, cam, T_cw, np.random.default_rng((cfg.seed, frame_idx)), grad_thresh=cfg.densify_grad,
         split_px=cfg.densify_split_px, max_new=cfg.densify_max_new, kf_id=slot, frame=frame_idx,
+        growth=cfg.capacity_growth,
     )
     return _edited(state, gmap, dinfo.slots, grown, cfg), dinfo.cloned + dinfo.split, int(grown)
 
@@ -145,7 +146,7 @@ def seed(state: SlamState, fd: FrameData, depth: jnp.ndarray, need: Optional[np.
         color_tol=cfg.insert_color_tol, depth_tol=cfg.insert_depth_tol, scale_mult=cfg.init_scale_mult,
         opacity=cfg.init_opacity, fill_holes=cfg.insert_fill_holes,
     )
-    gmap, slots, grown = G.insert(state.gmap, new, slot, frame_idx)
+    gmap, slots, grown = G.insert(state.gmap, new, slot, frame_idx, growth=cfg.capacity_growth)
     return _edited(state, gmap, slots, grown, cfg), slots, int(grown)
 
 

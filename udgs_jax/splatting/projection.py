@@ -82,13 +82,13 @@ def _camera_points(means, scales, quats, opacities, T_cw):
     through ``jnp.where``. Components, not [N, 3] arrays: XLA's CPU code for arrays with a
     minor axis of 3 and batched 3x3 products is several times slower than these fused
     loops, and the projection runs over every slot of the map's capacity, active or not
-    (experiments/results/speed.md).
+    (experiments/results/speed.md). The one exception is the camera-frame centre, a
+    matrix product: written per component, XLA fused its strided reads of ``means`` into
+    every ``[K, N]`` loop of :func:`project_pose_tangents`, which made a linearisation 2.5x
+    slower (experiments/results/speed.md, "A regression found and fixed").
     """
-    R, t = T_cw[:3, :3], T_cw[:3, 3]
-    mx, my, mz = means[:, 0], means[:, 1], means[:, 2]
-    px = R[0, 0] * mx + R[0, 1] * my + R[0, 2] * mz + t[0]
-    py = R[1, 0] * mx + R[1, 1] * my + R[1, 2] * mz + t[1]
-    pz = R[2, 0] * mx + R[2, 1] * my + R[2, 2] * mz + t[2]
+    pc = means @ T_cw[:3, :3].T + T_cw[:3, 3]
+    px, py, pz = pc[:, 0], pc[:, 1], pc[:, 2]
     s0, s1, s2 = scales[:, 0], scales[:, 1], scales[:, 2]
     qw, qx, qy, qz = quats[:, 0], quats[:, 1], quats[:, 2], quats[:, 3]
     finite = functools.reduce(jnp.logical_and, [jnp.isfinite(v) for v in (px, py, pz, s0, s1, s2, qw, qx, qy, qz,
