@@ -217,6 +217,11 @@ def test_insert_and_grow():
     assert np.all(np.asarray(g2.kf_id)[slots2] == 1) and np.all(np.asarray(g2.birth_frame)[slots2] == 3)
     g3, _, _ = G.insert(G.empty_map(2), {k: np.repeat(v, 3, 0) for k, v in new.items()}, 0, 0)
     assert g3.capacity == 16 and G.num_active(g3) == 15
+    # growth by another factor: 2 -> 8 -> 32 for 15 + 15
+    g4, _, grown4 = G.insert(G.empty_map(2), {k: np.repeat(v, 3, 0) for k, v in new.items()}, 0, 0, growth=4)
+    assert grown4 and g4.capacity == 32 and G.num_active(g4) == 15
+    with pytest.raises(ValueError, match="growth"):
+        G.insert(g, new, 0, 0, growth=1)
     # optimizer state follows
     from udgs_jax.slam.state import gauss_optimizer, grow_opt_state
     cfg = SlamConfig()
