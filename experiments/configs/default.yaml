@@ -104,10 +104,10 @@ window_overlap_drop: 0.3
 n_random_past: 2
 # Map-only iterations on the first frame (paper Sec. 4.4).
 init_iters: 60
-# Mapping iterations after each new keyframe.
-map_iters_kf: 20
-# Mapping iterations after each non-keyframe.
-map_iters_frame: 1
+# Mapping iterations after each new keyframe. 10 with map_iters_frame 0 measured against 20 / 1 on fr3_teddy 200 frames: 1.58 -> 1.94-2.04 FPS, ATE 0.61 / 1.27 -> 0.61 / 1.03 cm (Sim(3) / SE(3)), PSNR 24.99 -> 24.81 dB; fr1_xyz 0.98 -> 1.13 FPS, ATE 0.475 -> 0.484 cm, PSNR 25.21 -> 25.20 (experiments/results/speed.md).
+map_iters_kf: 10
+# Mapping iterations after each non-keyframe (0: the map changes at keyframes and in the closing refinement only).
+map_iters_frame: 0
 # Iterations of a closing map refinement over views drawn from all keyframes (Gaussians only; MonoGS's colour refinement). Runs after the last frame, inside the timed run.
 final_refine_iters: 200
 # The closing refinement also refines every keyframe's pose (the first stays fixed for gauge), at rates falling linearly to zero: a photometric bundle adjustment over the whole map; each other frame then moves with the keyframes around it (its correction interpolated between the one before and the one after). Measured on fr3_teddy 200 frames: ATE 1.18 -> 0.97 cm and PSNR 23.4 -> 23.7 dB (map_fidelity.md section 4).

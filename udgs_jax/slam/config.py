@@ -99,8 +99,8 @@ DOCS: dict[str, str] = {
     "n_random_past": "Random past keyframes (outside the window) added to each mapping step, W_r (Eq. 11).",
     # -- mapping ------------------------------------------------------------------------
     "init_iters": "Map-only iterations on the first frame (paper Sec. 4.4).",
-    "map_iters_kf": "Mapping iterations after each new keyframe.",
-    "map_iters_frame": "Mapping iterations after each non-keyframe.",
+    "map_iters_kf": "Mapping iterations after each new keyframe. 10 with map_iters_frame 0 measured against 20 / 1 on fr3_teddy 200 frames: 1.58 -> 1.94-2.04 FPS, ATE 0.61 / 1.27 -> 0.61 / 1.03 cm (Sim(3) / SE(3)), PSNR 24.99 -> 24.81 dB; fr1_xyz 0.98 -> 1.13 FPS, ATE 0.475 -> 0.484 cm, PSNR 25.21 -> 25.20 (experiments/results/speed.md).",
+    "map_iters_frame": "Mapping iterations after each non-keyframe (0: the map changes at keyframes and in the closing refinement only).",
     "final_refine_iters": "Iterations of a closing map refinement over views drawn from all keyframes "
     "(Gaussians only; MonoGS's colour refinement). Runs after the last frame, inside the timed run.",
     "map_views_per_iter": "Keyframes rendered per mapping iteration, sampled from W = W_k u W_r "
@@ -214,8 +214,8 @@ class SlamConfig:
     n_random_past: int = 2
 
     init_iters: int = 60
-    map_iters_kf: int = 20
-    map_iters_frame: int = 1
+    map_iters_kf: int = 10
+    map_iters_frame: int = 0
     final_refine_iters: int = 200
     final_refine_poses: bool = True
     map_views_per_iter: int = 2
@@ -355,6 +355,10 @@ MONOCULAR: dict[str, Any] = {
     "insert_depth_err": 0.25,
     # colour carries more of Eq. 10 (measured on fr3_teddy 60 frames: 5.53 -> 4.02 cm)
     "lambda_color": 0.8,
+    # the mapping schedule all of the above was measured with (the sensor default's 10 / 0
+    # is faster, but was not measured with a network's prior)
+    "map_iters_kf": 20,
+    "map_iters_frame": 1,
     # all of the above was measured with Adam tracking, whose geometric term takes geo_kernel
     # (Gauss-Newton's is Huber): the monocular runs keep it
     "track_method": "adam",
