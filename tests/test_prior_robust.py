@@ -167,3 +167,36 @@ def test_anchored_alignment_absorbs_a_jittering_prior_scale(frames):
     assert _ate(res, frames) < 0.1 * _ate(raw, frames), (_ate(res, frames), _ate(raw, frames))
     assert _ate(res, frames) < 0.01
     assert bool(np.asarray(res.state.kfs.fused).sum() >= 1)
+
+
+def _plane_gaussians(z, x0, x1, cam, n=60):
+    """Small opaque Gaussians filling the view's columns [x0, x1) (fractions) at depth z."""
+    u, v = np.meshgrid(np.linspace(x0 * cam.width, x1 * cam.width, n), np.linspace(-2, cam.height + 2, n))
+    pts = np.stack([(u.ravel() - cam.cx) / cam.fx * z, (v.ravel() - cam.cy) / cam.fy * z, np.full(u.size, z)], -1)
+    m = len(pts)
+    return dict(means=pts.astype(np.float32), log_scales=np.full((m, 3), np.log(0.04 * z), np.float32),
+                quats=np.tile(np.float32([1, 0, 0, 0]), (m, 1)), colors=np.full((m, 3), 0.5, np.float32),
+                opacity_logits=np.full((m,), 5.0, np.float32))
+
+
+@pytest.mark.parametrize("visible", [True, False])
+def test_anchor_scale_measured_where_the_anchor_is_visible(visible):
+    """The first keyframe's wall (3 m) with a later keyframe's board (1.5 m) in front of 60 %
+    of it; the prior is exact. Rendered alone, the wall shows through the board, and the
+    anchored scale is measured as 2; measured where the wall is the visible surface, 1."""
+    from udgs_jax import gaussians as G
+    from udgs_jax.geometry import Camera
+    from udgs_jax.slam.state import FrameData, init_state
+    from udgs_jax.slam.tracking import track_step
+
+    cam = Camera(70.0, 70.0, 39.5, 29.5, 80, 60)
+    g, _, _ = G.insert(G.empty_map(16384), _plane_gaussians(3.0, -0.05, 1.05, cam), 0, 0)
+    g, _, _ = G.insert(g, _plane_gaussians(1.5, -0.05, 0.6, cam), 5, 10)
+    cfg = SlamConfig(progress=False, depth_filter=False, track_method="adam", track_iters=0, const_velocity=False,
+                     align_depth="scale", align_anchor_kfs=3, align_gain=1.0, align_max_step=0.0,
+                     align_anchor_visible=visible)
+    depth = np.where(np.arange(cam.width)[None, :] < 0.6 * cam.width, 1.5, 3.0) * np.ones((cam.height, 1))
+    fd = FrameData(jnp.full((cam.height, cam.width, 3), 0.5), jnp.asarray(depth, jnp.float32),
+                   jnp.ones((cam.height, cam.width), bool), jnp.ones((cam.height, cam.width), bool))
+    _, info = track_step(init_state(cam, cfg).replace(gmap=g), fd, cam, cfg)
+    assert float(info.depth_scale) == pytest.approx(1.0 if visible else 2.0, rel=0.03)

@@ -222,6 +222,13 @@ def test_insert_and_grow():
     assert grown4 and g4.capacity == 32 and G.num_active(g4) == 15
     with pytest.raises(ValueError, match="growth"):
         G.insert(g, new, 0, 0, growth=1)
+    # beyond FAST_GROWTH_LIMIT the map doubles: 2 -> 8 (x4) -> 16 (x2)
+    limit, G.FAST_GROWTH_LIMIT = G.FAST_GROWTH_LIMIT, 8
+    try:
+        g5, _, _ = G.insert(G.empty_map(2), {k: np.repeat(v, 3, 0) for k, v in new.items()}, 0, 0, growth=4)
+    finally:
+        G.FAST_GROWTH_LIMIT = limit
+    assert g5.capacity == 16 and G.num_active(g5) == 15
     # optimizer state follows
     from udgs_jax.slam.state import gauss_optimizer, grow_opt_state
     cfg = SlamConfig()

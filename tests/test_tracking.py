@@ -122,6 +122,23 @@ def test_huber_resists_an_outlier_patch(room):
     assert c_lsq > 3 * c_rob and c_lsq > 2e-3, f"least squares {c_lsq * 1e3:.2f} mm vs robust {c_rob * 1e3:.2f} mm"
 
 
+@pytest.mark.parametrize("method", ["gn", "adam"])
+def test_track_lambda_color_one_ignores_depth(room, method):
+    """track_lambda_color 1: the pose comes from colour alone (a depth prior scaled by 1.3
+    gives the same pose), while with the shared lambda the wrong scale moves it."""
+    gmap, f, T_true = room
+    f2 = type(f)(f.index, f.timestamp, f.rgb, f.depth * 1.3, f.pose_c2w, f.valid_mask, f.camera)
+    cfg = GN.replace(track_method=method, track_iters=15)
+    colour_only = cfg.replace(track_lambda_color=1.0)
+    assert colour_only.lambda_track == 1.0 and cfg.lambda_track == cfg.lambda_color
+    poses = {(c is colour_only, d): np.asarray(_track(room, SMALL, cfg=c, frame=fr)[2].pose)
+             for c in (cfg, colour_only) for d, fr in (("true", f), ("scaled", f2))}
+    np.testing.assert_allclose(poses[(True, "true")], poses[(True, "scaled")], atol=1e-6)
+    assert np.abs(poses[(False, "true")] - poses[(False, "scaled")]).max() > 1e-3
+    with pytest.raises(ValueError, match="track_lambda_color"):
+        SlamConfig(track_lambda_color=1.5)
+
+
 def test_half_resolution_bias_and_coarse_to_fine(room):
     """A cause of pose bias that tracking can remove: at ``track_scale`` 0.5 a map whose
     Gaussians are smaller than a tracking pixel renders blurrier than the block-averaged

@@ -137,9 +137,18 @@ def reset_rows(tree, capacity: int, rows: np.ndarray):
     return jax.tree.map(f, tree)
 
 
+#: ``insert``'s growth factor applies up to this capacity; beyond it the map doubles. Every
+#: render pays for every slot, active or not (about 0.15 us per slot for a forward+backward on
+#: the CPU), so a large map's empty slots soon cost more than the compilation (about 7 s for
+#: the SLAM's jitted steps) that a larger step saves: a FastDepth run of 69k Gaussians went
+#: from 65536 to 262144 slots by a factor of 4.
+FAST_GROWTH_LIMIT = 65536
+
+
 def insert(g: GaussianMap, new: dict, kf_id: int, frame: int, growth: int = 2) -> tuple[GaussianMap, np.ndarray, bool]:
-    """Put ``new`` Gaussians into free slots, multiplying the capacity by ``growth`` as often
-    as needed (each new capacity is one more compilation of every jitted step).
+    """Put ``new`` Gaussians into free slots, multiplying the capacity by ``growth`` (by 2
+    beyond :data:`FAST_GROWTH_LIMIT`) as often as needed (each new capacity is one more
+    compilation of every jitted step).
 
     Returns ``(map, slots, grown)``; nothing is ever dropped.
     """
@@ -151,7 +160,7 @@ def insert(g: GaussianMap, new: dict, kf_id: int, frame: int, growth: int = 2) -
     grown = False
     while len(free) < m:
         old = g.capacity
-        g = grow(g, int(growth) * old)
+        g = grow(g, min(int(growth) * old, max(FAST_GROWTH_LIMIT, 2 * old)))
         log.info("Gaussian map full (%d active + %d new): capacity %d -> %d", int(active.sum()), m, old, g.capacity)
         grown = True
         active = np.asarray(g.active)

@@ -18,6 +18,8 @@ max_depth: 10.0
 align_depth: none
 # Measure the alignment scale against the Gaussians of the first this many keyframes where they cover the view (the map's scale is theirs), else against the whole map (0 = whole map always).
 align_anchor_kfs: 0
+# With align_anchor_kfs, measure against the anchor Gaussians only where they are the full map's visible surface (their depth within 5 % of the map's): rendered alone they also show through what later keyframes placed in front of them.
+align_anchor_visible: true
 # The frame's log scale moves this fraction of the way from the running scale to its measurement (1 = each frame on its own, the measurement alone; smaller damps a runaway).
 align_gain: 1.0
 # ... by at most this much per frame in log scale (0 = unbounded).
@@ -82,6 +84,8 @@ agree_depth: 0.25
 reloc_candidates: 3
 # Weight lambda of the photometric term in Eq. 10 (1 - lambda on depth), tracking and mapping. 0.7 measured best with sensor depth (fr3_teddy 200 frames: ATE 1.18 -> 0.69 cm, PSNR 23.4 -> 24.5 dB against 0.5; 0.9 tracks as well but maps fr1_xyz 0.7 dB worse; experiments/results/map_fidelity.md section 4).
 lambda_color: 0.7
+# lambda of Eq. 10 in tracking alone (-1: lambda_color). 1 tracks on colour only, the prior shaping the map but not pulling the pose.
+track_lambda_color: -1.0
 # Once the next keyframe is mapped, a keyframe's depth target becomes the fused estimate (D + w D_map) / (1 + w), w = kf_fuse_weight x the opacity of the Gaussians other keyframes created (multi-view evidence), on pixels within kf_fuse_gate of each other; else the raw prediction.
 kf_depth_fuse: false
 # Weight of the map's depth relative to the prior's in kf_depth_fuse.
@@ -142,7 +146,7 @@ map_coverage_weight: 0.5
 map_ssim_weight: 0.2
 # Initial Gaussian capacity (static shapes); multiplied by capacity_growth (with one re-jit of each step) when full.
 capacity: 16384
-# Factor by which a full Gaussian map grows (an integer >= 2). Each new capacity compiles every jitted step again: 4 measured faster than 2 on fr3_teddy 200 frames (1.46 -> 1.55 FPS end to end, compilation 26.6 -> 19.0 s; experiments/results/speed.md), the same where the map never fills.
+# Factor by which a full Gaussian map grows (an integer >= 2; beyond 65536 slots it doubles, udgs_jax.gaussians.FAST_GROWTH_LIMIT). Each new capacity compiles every jitted step again: 4 measured faster than 2 on fr3_teddy 200 frames (1.46 -> 1.55 FPS end to end, compilation 26.6 -> 19.0 s; experiments/results/speed.md), the same where the map never fills.
 capacity_growth: 4
 # Initial keyframe-buffer capacity; doubled when full.
 kf_capacity: 32

@@ -26,6 +26,7 @@ DOCS: dict[str, str] = {
     "'none', 'scale' (robust median ratio) or 'scale_shift' (scale, then the mean offset on inliers).",
     "align_anchor_kfs": "Measure the alignment scale against the Gaussians of the first this many keyframes "
     "where they cover the view (the map's scale is theirs), else against the whole map (0 = whole map always).",
+    "align_anchor_visible": "With align_anchor_kfs, measure against the anchor Gaussians only where they are the full map's visible surface (their depth within 5 % of the map's): rendered alone they also show through what later keyframes placed in front of them.",
     "align_gain": "The frame's log scale moves this fraction of the way from the running scale to its "
     "measurement (1 = each frame on its own, the measurement alone; smaller damps a runaway).",
     "align_max_step": "... by at most this much per frame in log scale (0 = unbounded).",
@@ -84,6 +85,7 @@ DOCS: dict[str, str] = {
     "lambda_color": "Weight lambda of the photometric term in Eq. 10 (1 - lambda on depth), tracking and mapping. "
     "0.7 measured best with sensor depth (fr3_teddy 200 frames: ATE 1.18 -> 0.69 cm, PSNR 23.4 -> 24.5 dB against 0.5; "
     "0.9 tracks as well but maps fr1_xyz 0.7 dB worse; experiments/results/map_fidelity.md section 4).",
+    "track_lambda_color": "lambda of Eq. 10 in tracking alone (-1: lambda_color). 1 tracks on colour only, the prior shaping the map but not pulling the pose.",
     "kf_depth_fuse": "Once the next keyframe is mapped, a keyframe's depth target becomes the fused estimate "
     "(D + w D_map) / (1 + w), w = kf_fuse_weight x the opacity of the Gaussians other keyframes created "
     "(multi-view evidence), on pixels within kf_fuse_gate of each other; else the raw prediction.",
@@ -127,7 +129,7 @@ DOCS: dict[str, str] = {
     "map_coverage_weight": "Weight (metres per unit) of the coverage term mean(1 - alpha) on valid-depth pixels in mapping.",
     # -- Gaussians ----------------------------------------------------------------------
     "capacity": "Initial Gaussian capacity (static shapes); multiplied by capacity_growth (with one re-jit of each step) when full.",
-    "capacity_growth": "Factor by which a full Gaussian map grows (an integer >= 2). Each new capacity compiles every jitted step again: 4 measured faster than 2 on fr3_teddy 200 frames (1.46 -> 1.55 FPS end to end, compilation 26.6 -> 19.0 s; experiments/results/speed.md), the same where the map never fills.",
+    "capacity_growth": "Factor by which a full Gaussian map grows (an integer >= 2; beyond 65536 slots it doubles, udgs_jax.gaussians.FAST_GROWTH_LIMIT). Each new capacity compiles every jitted step again: 4 measured faster than 2 on fr3_teddy 200 frames (1.46 -> 1.55 FPS end to end, compilation 26.6 -> 19.0 s; experiments/results/speed.md), the same where the map never fills.",
     "kf_capacity": "Initial keyframe-buffer capacity; doubled when full.",
     "insert_cell_max": "Largest seeding cell in pixels: new Gaussians come from a quadtree of cells "
     "(udgs_jax/seeding.py), one Gaussian per cell.",
@@ -168,6 +170,7 @@ class SlamConfig:
     max_depth: float = 10.0
     align_depth: str = "none"
     align_anchor_kfs: int = 0
+    align_anchor_visible: bool = True
     align_gain: float = 1.0
     align_max_step: float = 0.0
     prior_conf: str = "none"
@@ -201,6 +204,7 @@ class SlamConfig:
     agree_depth: float = 0.25
     reloc_candidates: int = 3
     lambda_color: float = 0.7
+    track_lambda_color: float = -1.0
     kf_depth_fuse: bool = False
     kf_fuse_weight: float = 1.0
     kf_fuse_gate: float = 0.2
@@ -286,8 +290,15 @@ class SlamConfig:
         for k in ("track_iters", "init_iters", "map_iters_kf", "map_iters_frame", "final_refine_iters", "capacity", "kf_capacity"):
             if getattr(self, k) < 0:
                 raise ValueError(f"{k} must be >= 0")
+        if not (self.track_lambda_color == -1 or 0 <= self.track_lambda_color <= 1):
+            raise ValueError(f"track_lambda_color must be -1 (lambda_color) or in [0, 1], got {self.track_lambda_color!r}")
         if not (isinstance(self.capacity_growth, int) and self.capacity_growth >= 2):
             raise ValueError(f"capacity_growth must be an integer >= 2, got {self.capacity_growth!r}")
+
+    @property
+    def lambda_track(self) -> float:
+        """The photometric weight of Eq. 10 in tracking (``track_lambda_color``, else ``lambda_color``)."""
+        return self.lambda_color if self.track_lambda_color < 0 else self.track_lambda_color
 
     def replace(self, **kw: Any) -> "SlamConfig":
         return dataclasses.replace(self, **kw)

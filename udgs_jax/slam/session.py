@@ -199,7 +199,8 @@ def _next_frame(ss: Session, frame: Frame, fd: FrameData, times: dict, t0: float
     t0 = time.perf_counter()
     host = host.replace(n_track_iters=host.n_track_iters + int(info.iters))
     ok, agree = tracking_check(info, state, fd, cfg)
-    info_d.update(track_loss=float(info.loss), iters=int(info.iters), agreement=agree)
+    info_d.update(track_loss=float(info.loss), iters=int(info.iters), agreement=agree,
+                  depth_scale=float(info.depth_scale), prior_reliability=float(info.reliability))
     tracking = OK
     if not ok:
         host = host.replace(diverged=host.diverged + (i,))

@@ -92,13 +92,17 @@ def downsample(frame: FrameData, f: int) -> FrameData:
 
 
 ANCHOR_MIN_PX = 500  # opaque anchor-map pixels needed to measure the scale against the anchor alone
+ANCHOR_FRONT_TOL = 0.05  # an anchor pixel is the visible surface where its depth is within this of the full map's
 
 
-def measure_log_scale(out, depth, valid, alpha_min: float = 0.95):
+def measure_log_scale(out, depth, valid, alpha_min: float = 0.95, mask=None):
     """``(log median(D_map / D), n)`` over the ``n`` pixels with valid depth where the render
-    ``out`` is opaque (> ``alpha_min``): the scale mapping the prediction onto the map."""
+    ``out`` is opaque (> ``alpha_min``) and ``mask`` (bool [H, W], optional) holds: the
+    scale mapping the prediction onto the map."""
     d_map = out.depth / jnp.maximum(out.alpha, 1e-6)
     m = valid & (out.alpha > alpha_min) & (depth > 0)
+    if mask is not None:
+        m = m & mask
     ratio = jnp.where(m, d_map / jnp.maximum(depth, 1e-6), jnp.nan)
     return jnp.log(jnp.nanmedian(ratio)), m.sum()
 
@@ -283,7 +287,7 @@ def residual_jacobian(images, d_images, exposure, fr: FrameData, rgb_mask, cfg: 
 
     def res(col, dep, al, ex):
         return tracking_residuals(col, dep, al, fr.rgb, fr.depth, fr.depth_valid, rgb_mask, ex,
-                                  cfg.lambda_color, cfg.track_alpha_depth, fr.depth_weight)
+                                  cfg.lambda_track, cfg.track_alpha_depth, fr.depth_weight)
 
     z = lambda x: jnp.zeros((2, *x.shape), dt)  # noqa: E731
     t_img = [jnp.concatenate([d, z(p)], 0) for d, p in zip(d_images, images)]
@@ -424,7 +428,7 @@ def track_adam(gs, cam: Camera, T_init: jnp.ndarray, exposure0: jnp.ndarray, fr:
         T = retract(p["tau"], T_init)
         out = render(*gs, cam, T, low_pass=low_pass)
         return tracking_loss(out, fr.rgb, fr.depth, fr.depth_valid, rgb_mask, p["exposure"],
-                             cfg.lambda_color, cfg.track_alpha_depth, fr.depth_weight, cfg.geo_kernel,
+                             cfg.lambda_track, cfg.track_alpha_depth, fr.depth_weight, cfg.geo_kernel,
                              cfg.geo_kernel_scale)
 
     lr = {"tau": jnp.array([cfg.track_lr_trans] * 3 + [cfg.track_lr_rot] * 3, jnp.float32),
@@ -480,7 +484,15 @@ def track_step(state: SlamState, frame: FrameData, cam: Camera, cfg: SlamConfig)
             # wherever they cover the view, the reference cannot drift with later insertions
             anchor = g.active & (g.kf_id >= 0) & (g.kf_id < cfg.align_anchor_kfs)
             out_a = render(*gs[:4], jnp.where(anchor, gs[4], jnp.nan), cam, T_init)
-            meas_a, n_a = measure_log_scale(out_a, depth, frame.depth_valid)
+            front = None
+            if cfg.align_anchor_visible:
+                # rendered alone, the anchor Gaussians show through what later keyframes
+                # put in front of them (the background behind the bear, seen from a new
+                # side): only pixels where they are the map's visible surface measure it
+                d_a = out_a.depth / jnp.maximum(out_a.alpha, 1e-6)
+                d_full = out0.depth / jnp.maximum(out0.alpha, 1e-6)
+                front = (out0.alpha > 0.95) & (jnp.abs(d_a - d_full) < ANCHOR_FRONT_TOL * d_full)
+            meas_a, n_a = measure_log_scale(out_a, depth, frame.depth_valid, mask=front)
             use_a = (n_a >= ANCHOR_MIN_PX) & jnp.isfinite(meas_a)
             meas, n = jnp.where(use_a, meas_a, meas), jnp.where(use_a, n_a, n)
         ok = (n >= 100) & jnp.isfinite(meas)
