@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from udgs_jax.eval import psnr
 from udgs_jax.geometry import Camera, se3_exp
@@ -146,3 +148,24 @@ def test_depth_edges_split_below_cell_min():
     assert set(np.round(z, 3)) == {3.0, 1.5}
     old = seed_gaussians(rgb, depth, np.ones((48, 64), bool), CAM, np.eye(4), cell_max=4, cell_min=2, edges_to_pixels=False)
     assert np.any(np.abs(old["colors"][:, 0] - 0.5) < 0.01)  # the mixed cell it would have made
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(1, 16), st.integers(0, 2**31 - 1), st.floats(0.0, 1.0))
+def test_nan_median_min_max_matches_numpy(k, seed, nan_frac):
+    """The one-sort median/min/max equals numpy's nan-aware reductions, rows of NaN included."""
+    import warnings
+
+    from udgs_jax.seeding import _nan_median_min_max
+
+    rng = np.random.default_rng(seed)
+    z = rng.uniform(0.1, 5.0, (7, 5, k)).astype(np.float32)
+    z[rng.random(z.shape) < nan_frac] = np.nan
+    z[0, 0] = np.nan  # a row with no value
+    med, lo, hi = _nan_median_min_max(z)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        np.testing.assert_array_equal(med, np.nanmedian(z, -1).astype(np.float32))
+        np.testing.assert_array_equal(lo, np.nanmin(z, -1))
+        np.testing.assert_array_equal(hi, np.nanmax(z, -1))
+    assert med.dtype == z.dtype

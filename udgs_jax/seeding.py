@@ -85,6 +85,21 @@ def _cell_stats(x: np.ndarray, w: np.ndarray, s: int):
     return mean, np.sqrt(var).max(-1), n[..., 0]
 
 
+def _nan_median_min_max(z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Median, min and max over the last axis of ``z [..., K]`` ignoring NaN (NaN where a row
+    has none): ``np.nanmedian`` with ``nanmin``/``nanmax``, from one sort (NaN sorts last),
+    several times faster on the seeding's many short rows."""
+    zs = np.sort(z, -1)
+    n = np.sum(~np.isnan(zs), -1)
+    lo = np.take_along_axis(zs, np.maximum(n - 1, 0)[..., None] // 2, -1)[..., 0]
+    hi = np.take_along_axis(zs, (n // 2)[..., None], -1)[..., 0]
+    last = np.take_along_axis(zs, np.maximum(n - 1, 0)[..., None], -1)[..., 0]
+    none = n == 0
+    nan = np.float32(np.nan) if z.dtype == np.float32 else np.nan
+    med = np.where(none, nan, 0.5 * (lo + hi)).astype(z.dtype)
+    return med, np.where(none, nan, zs[..., 0]), np.where(none, nan, last)
+
+
 def seed_gaussians(
     rgb: np.ndarray,
     depth: np.ndarray,
@@ -156,13 +171,9 @@ def seed_gaussians(
         hb, wb = Hp // s, Wp // s
         zb = np.where(ok_p, d_p, np.nan).reshape(hb, s, wb, s).transpose(0, 2, 1, 3).reshape(hb, wb, s * s)
         has = n > 0
+        zmed, zmin, zmax = _nan_median_min_max(zb)
         with np.errstate(all="ignore"):
-            import warnings
-
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", RuntimeWarning)
-                zmed = np.nanmedian(zb, -1)
-                zrng = (np.nanmax(zb, -1) - np.nanmin(zb, -1)) / np.maximum(zmed, 1e-6)
+            zrng = (zmax - zmin) / np.maximum(zmed, 1e-6)
         fb = fill_p.reshape(hb, s, wb, s).any((1, 3))
         depth_split = np.nan_to_num(zrng) > depth_tol
         # colour splits stop at cell_min; depth edges go on down to single pixels, so that
