@@ -87,17 +87,13 @@ def _cell_stats(x: np.ndarray, w: np.ndarray, s: int):
 
 def _nan_median_min_max(z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Median, min and max over the last axis of ``z [..., K]`` ignoring NaN (NaN where a row
-    has none): ``np.nanmedian`` with ``nanmin``/``nanmax``, from one sort (NaN sorts last),
-    several times faster on the seeding's many short rows."""
+    has none): ``np.nanmedian`` with ``nanmin``/``nanmax``, from one sort (NaN sorts last, so
+    a row without values reads NaN at index 0), faster on the seeding's many short rows."""
     zs = np.sort(z, -1)
     n = np.sum(~np.isnan(zs), -1)
-    lo = np.take_along_axis(zs, np.maximum(n - 1, 0)[..., None] // 2, -1)[..., 0]
-    hi = np.take_along_axis(zs, (n // 2)[..., None], -1)[..., 0]
-    last = np.take_along_axis(zs, np.maximum(n - 1, 0)[..., None], -1)[..., 0]
-    none = n == 0
-    nan = np.float32(np.nan) if z.dtype == np.float32 else np.nan
-    med = np.where(none, nan, 0.5 * (lo + hi)).astype(z.dtype)
-    return med, np.where(none, nan, zs[..., 0]), np.where(none, nan, last)
+    at = lambda i: np.take_along_axis(zs, i[..., None], -1)[..., 0]  # noqa: E731
+    last = np.maximum(n - 1, 0)
+    return (0.5 * (at(last // 2) + at(n // 2))).astype(z.dtype), zs[..., 0], at(last)
 
 
 def seed_gaussians(
