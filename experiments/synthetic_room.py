@@ -148,7 +148,7 @@ def write(out: Path, frames: int, seed: int = 0, motion_blur: float = 0.0, rolli
     import jax.numpy as jnp
 
     from udgs_jax.data.trajectory import rotmat_to_quat_xyzw_np
-    from udgs_jax.data.tum import calibration
+    from udgs_jax.data.tum import ROLLING_SHUTTER_FILE, calibration
     from udgs_jax.splatting import render
 
     cam = calibration("freiburg3")[0]
@@ -198,6 +198,7 @@ def write(out: Path, frames: int, seed: int = 0, motion_blur: float = 0.0, rolli
     (seq / "rgb.txt").write_text("\n".join(rgb_l) + "\n")
     (seq / "depth.txt").write_text("\n".join(dep_l) + "\n")
     (seq / "groundtruth.txt").write_text("\n".join(gt_l) + "\n")
+    (seq / ROLLING_SHUTTER_FILE).write_text(f"{rolling_shutter}\n")  # not the freiburg3 camera's
     return seq
 
 

@@ -269,6 +269,18 @@ def _resume_session(path: Path, seq, cfg):
     return ss.replace(config=ss.config.replace(progress=cfg.progress))
 
 
+def camera_settings(cfg, seq, overrides: dict):
+    """The config with what the dataset knows of its camera: the RGB rolling-shutter readout
+    (``TumSequence.rolling_shutter``) becomes ``track_rolling_shutter`` unless ``--set`` gives
+    that key; a config that holds 0 is taken for 'not said' (the default YAML lists every key)."""
+    rs = float(getattr(seq, "rolling_shutter", 0.0) or 0.0)
+    if "track_rolling_shutter" in overrides or cfg.track_rolling_shutter != 0 or rs == 0:
+        return cfg
+    logging.info("rolling shutter: tracking models a readout of %.2f frame intervals (the %s camera; "
+                 "--set track_rolling_shutter=0 turns it off)", rs, getattr(seq, "name", "dataset's"))
+    return cfg.replace(track_rolling_shutter=rs)
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m experiments.tum", description=__doc__.split("\n")[0])
     p.add_argument("--seq", default="fr3_teddy", help="short name (fr1_desk, fr3_teddy, ...), TUM folder name or path")
@@ -335,6 +347,7 @@ def main(argv=None) -> int:
     except DataError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    cfg = camera_settings(cfg, seq, overrides)
     depth_name = args.depth
     out = Path(args.out or args.resume or REPO / "experiments" / "out" / f"{args.seq}_{depth_name.split(':')[0]}")
     out.mkdir(parents=True, exist_ok=True)

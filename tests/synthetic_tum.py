@@ -77,6 +77,7 @@ def write_sequence(root: Path, frames, name: str = "rgbd_dataset_freiburg3_synth
     (seq / "rgb.txt").write_text("\n".join(rgb_l) + "\n")
     (seq / "depth.txt").write_text("\n".join(dep_l) + "\n")
     (seq / "groundtruth.txt").write_text("\n".join(gt_l) + "\n")
+    (seq / "rolling_shutter.txt").write_text("0\n")  # rendered: a global shutter, not the freiburg3 camera's
     return seq
 
 

@@ -49,6 +49,17 @@ CALIBRATIONS: dict[str, tuple[Camera, np.ndarray]] = {
 }
 
 
+# Rolling-shutter readout of the RGB cameras as a fraction of the frame interval, top row
+# first: the value tracking models (SlamConfig.track_rolling_shutter) unless the run sets it.
+# An effective value, chosen by the SLAM's accuracy, not a datasheet readout: with tracking
+# modelling the shutter and mapping not, 0.3 was the best of 0 / 0.3 / 0.5 / 0.8 on fr3_teddy
+# and of 0 / 0.3 / 0.5 on fr1_xyz (experiments/results/tracking_gn.md section 6). freiburg2's
+# Kinect is freiburg1's model; not measured. A sequence folder may hold ROLLING_SHUTTER_FILE
+# (one number) to say otherwise: experiments.synthetic_room writes its own (0 = global shutter).
+ROLLING_SHUTTER = {"freiburg1": 0.3, "freiburg2": 0.3, "freiburg3": 0.3}
+ROLLING_SHUTTER_FILE = "rolling_shutter.txt"
+
+
 def sequence_family(name: str) -> str:
     """``'freiburg1' | 'freiburg2' | 'freiburg3'`` from a folder or short name.
 
@@ -268,6 +279,9 @@ class TumSequence:
         gt_tolerance: max |dt| (s) between an RGB frame and its ground-truth pose.
         camera, distortion: override the family calibration (at the images' native size).
         depth_scale: depth PNG units per metre.
+        rolling_shutter: the RGB readout as a fraction of the frame interval (attribute
+            ``rolling_shutter``); default: the folder's ``rolling_shutter.txt``, else the
+            family's (:data:`ROLLING_SHUTTER`), else 0.
 
     Raises:
         DataError: missing ``rgb.txt``, a list naming a file that does not exist, an empty
@@ -287,6 +301,7 @@ class TumSequence:
         camera: Optional[Camera] = None,
         distortion: Optional[Sequence[float]] = None,
         depth_scale: float = DEPTH_SCALE,
+        rolling_shutter: Optional[float] = None,
     ) -> None:
         self.path = Path(path)
         if not self.path.is_dir():
@@ -355,6 +370,8 @@ class TumSequence:
                 )
             self._gt_index = gidx[keep]
 
+        self.rolling_shutter = self._rolling_shutter() if rolling_shutter is None else float(rolling_shutter)
+
         self._undistorter = Undistorter.create(camera, self.distortion) if self.undistort else None
         w = int(round(camera.width * self.scale))
         h = int(round(camera.height * self.scale))
@@ -363,6 +380,21 @@ class TumSequence:
         self._valid_mask = self._resize_mask(full_mask)
 
     # -- construction helpers ----------------------------------------------------------
+
+    def _rolling_shutter(self) -> float:
+        f = self.path / ROLLING_SHUTTER_FILE
+        if f.is_file():
+            try:
+                v = float(f.read_text().split()[0])
+            except (ValueError, IndexError):
+                raise DataError(f"{f}: expected one number (the RGB readout as a fraction of the frame interval)") from None
+            if not -1.0 <= v <= 1.0:
+                raise DataError(f"{f}: readout {v} outside [-1, 1] frame intervals")
+            return v
+        try:
+            return ROLLING_SHUTTER[sequence_family(self.name)]
+        except DataError:
+            return 0.0
 
     def _checked_list(self, fname: str) -> list[tuple[float, Path]]:
         """The list with absolute paths; every named file must exist (checked up front so that

@@ -32,7 +32,7 @@ import jax.numpy as jnp
 import optax
 
 from udgs_jax.gaussians import activate
-from udgs_jax.geometry import Camera, make_pose, pose_inverse, quat_to_rotmat, retract, rotmat_to_quat
+from udgs_jax.geometry import Camera, make_pose, pose_inverse, quat_to_rotmat, retract, rotmat_to_quat, se3_log
 from udgs_jax.slam.config import SlamConfig
 from udgs_jax.slam.losses import huber_cost, huber_weights, rgb_gradient_mask, tracking_loss, tracking_residuals
 from udgs_jax.slam.state import FrameData, SlamState
@@ -275,6 +275,24 @@ class GNSystem(NamedTuple):
     loss: jnp.ndarray
 
 
+def rolling_shutter(images, d_images, xi: jnp.ndarray, readout: float):
+    """The render of a rolling-shutter frame, to first order: row ``v`` (of ``H``) is seen at
+    ``Exp(kappa(v) xi) T`` with ``kappa(v) = readout ((v + 1/2) / H - 1/2)``, where ``xi [6]``
+    is the frame-to-frame motion (``T = Exp(xi) T_prev``) and ``T`` the middle row's pose.
+
+    Args: ``images`` (color [H, W, 3], depth [H, W], alpha [H, W]) at ``T`` and their pose
+    tangents ``d_images`` ([6, H, W, ...] each), as :func:`linearize_pose` returns them.
+    Returns the same structure: ``images + kappa (xi . d_images)`` and, since ``xi`` moves
+    with the pose, the tangents ``(1 + kappa) d_images``.
+    """
+    H = images[0].shape[0]
+    kappa = readout * ((jnp.arange(H, dtype=images[0].dtype) + 0.5) / H - 0.5)
+    k = lambda x, lead: kappa.reshape((1,) * lead + (H,) + (1,) * (x.ndim - lead - 1))  # noqa: E731
+    xi = xi.astype(images[0].dtype)
+    shifted = tuple(im + k(im, 0) * jnp.tensordot(xi, d, 1) for im, d in zip(images, d_images))
+    return shifted, tuple(d * (1.0 + k(d, 1)) for d in d_images)
+
+
 def residual_jacobian(images, d_images, exposure, fr: FrameData, rgb_mask, cfg: SlamConfig):
     """Residuals ``r``, weights ``c`` (``[H, W, 4]``) and ``J = dr / d[tau, a, b]`` ``[8, H, W, 4]``.
 
@@ -325,12 +343,16 @@ def huber_schedule(n_lin, cfg: SlamConfig):
 
 
 def gn_system(gs, cam: Camera, T: jnp.ndarray, exposure: jnp.ndarray, fr: FrameData, rgb_mask,
-              cfg: SlamConfig, huber_mult=None, k_ref=None, low_pass: float = LOW_PASS) -> GNSystem:
+              cfg: SlamConfig, huber_mult=None, k_ref=None, low_pass: float = LOW_PASS, T_prev=None) -> GNSystem:
     """Linearise the tracking problem at ``(T, exposure)``: one render with six pose tangents.
     ``huber_mult``: the Huber threshold in robust standard deviations (``track_huber``);
     ``k_ref``: thresholds for ``cost_ref`` (default: this point's own); ``low_pass``: the
-    render's screen-space low-pass (pixels^2)."""
+    render's screen-space low-pass (pixels^2); ``T_prev``: the previous frame's pose, for
+    the ``track_rolling_shutter`` model (:func:`rolling_shutter`)."""
     images, d_images = linearize_pose(gs, cam, T, low_pass)
+    if cfg.track_rolling_shutter != 0 and T_prev is not None:
+        images, d_images = rolling_shutter(images, d_images, se3_log(T @ pose_inverse(T_prev)),
+                                           cfg.track_rolling_shutter)
     r, c, J = residual_jacobian(images, d_images, exposure, fr, rgb_mask, cfg)
     k = huber_thresholds(r, c, cfg, huber_mult)
     H, g = normal_equations(r, c, J, k)
@@ -359,7 +381,7 @@ T_MAX = 2.0  # longest trial step along the LM direction, in units of that step
 
 
 def track_gn(gs, cam: Camera, T0: jnp.ndarray, exposure0: jnp.ndarray, fr: FrameData, rgb_mask,
-             cfg: SlamConfig, max_lin: int | None = None, low_pass: float = LOW_PASS):
+             cfg: SlamConfig, max_lin: int | None = None, low_pass: float = LOW_PASS, T_prev=None):
     """Levenberg-Marquardt with step-length control from ``(T0, exposure0)``.
 
     Returns ``(T, exposure, loss, n_lin)``: the pose, exposure and tracking loss at the
@@ -382,7 +404,8 @@ def track_gn(gs, cam: Camera, T0: jnp.ndarray, exposure0: jnp.ndarray, fr: Frame
     dt = T0.dtype
     max_lin = cfg.track_gn_iters if max_lin is None else max_lin
     hold = (lambda sys: sys) if cfg.track_gn_exposure else fix_exposure  # noqa: E731
-    sys0 = hold(gn_system(gs, cam, T0, exposure0, fr, rgb_mask, cfg, huber_schedule(0, cfg), low_pass=low_pass))
+    sys0 = hold(gn_system(gs, cam, T0, exposure0, fr, rgb_mask, cfg, huber_schedule(0, cfg), low_pass=low_pass,
+                          T_prev=T_prev))
 
     def cond(c):
         n_lin, done = c[0], c[-1]
@@ -397,7 +420,7 @@ def track_gn(gs, cam: Camera, T0: jnp.ndarray, exposure0: jnp.ndarray, fr: Frame
         # track_step orthonormalizes the result)
         T_new, ex_new = retract(t * delta[:6], T), ex + t * delta[6:]
         new = hold(gn_system(gs, cam, T_new, ex_new, fr, rgb_mask, cfg, huber_schedule(n_lin, cfg), k_ref=sys.k,
-                             low_pass=low_pass))
+                             low_pass=low_pass, T_prev=T_prev))
         slope, curv = t * (sys.g @ delta), t * t * (delta @ (sys.H @ delta))  # along t delta
         acc = jnp.isfinite(new.cost_ref) & (new.cost_ref < sys.cost)
         # the cost along t delta: parabola through (0, cost, slope) and (1, new.cost_ref)
@@ -519,13 +542,15 @@ def track_step(state: SlamState, frame: FrameData, cam: Camera, cfg: SlamConfig)
     lp = block_low_pass(f) if cfg.track_block_low_pass else LOW_PASS
 
     if cfg.track_method == "gn" and cfg.track_iters > 0:  # track_iters = 0: no tracking
-        T, exposure, loss, iters = track_gn(gs, cam_t, T_init, state.exposure, fr, rgb_mask, cfg, low_pass=lp)
+        T, exposure, loss, iters = track_gn(gs, cam_t, T_init, state.exposure, fr, rgb_mask, cfg, low_pass=lp,
+                                            T_prev=T_prev)
         renders = iters
         if f > 1 and cfg.track_gn_fine_iters > 0:
             # coarse to fine: the reduced-resolution objective is biased where the map's
             # Gaussians are smaller than its pixels (see experiments/results/tracking_gn.md),
             # so the last linearisations are made at full resolution
-            T, exposure, loss, it2 = track_gn(gs, cam, T, exposure, *level(1)[1:], cfg, cfg.track_gn_fine_iters)
+            T, exposure, loss, it2 = track_gn(gs, cam, T, exposure, *level(1)[1:], cfg, cfg.track_gn_fine_iters,
+                                              T_prev=T_prev)
             iters, renders = iters + it2, renders + it2
     else:
         T, exposure, loss, iters = track_adam(gs, cam_t, T_init, state.exposure, fr, rgb_mask, cfg, low_pass=lp)

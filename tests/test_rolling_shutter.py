@@ -1,0 +1,115 @@
+"""The first-order rolling-shutter render of tracking (``track_rolling_shutter``).
+
+Held to the exact rolling-shutter image, each row rendered at its own pose
+``Exp(kappa(v) xi) T``, on a small float64 scene: the first-order model removes nearly all
+of the difference between that image and the one-pose render (15-20x on this scene), and its
+error shrinks faster than linearly with the motion (quadratically but for splats crossing the
+opacity cutoff).
+"""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from udgs_jax.geometry import retract
+from udgs_jax.slam.tracking import linearize_pose, rolling_shutter
+from udgs_jax.splatting import render
+
+sys.path.insert(0, str(Path(__file__).parent))
+from test_render_jvp import CAM, pose, random_scene  # noqa: E402
+
+READOUT = 0.8
+
+
+@pytest.fixture
+def x64():
+    with jax.enable_x64(True):
+        yield
+
+
+def exact_rs(scene, T, xi):
+    """Row ``v`` of the render at ``Exp(kappa(v) xi) T``: the rolling-shutter image."""
+    H = CAM.height
+    kappa = READOUT * ((np.arange(H) + 0.5) / H - 0.5)
+    rows = [[], [], []]
+    for v in range(H):
+        o = render(*scene, CAM, retract(jnp.asarray(kappa[v] * xi), T))
+        for k, im in enumerate((o.color, o.depth, o.alpha)):
+            rows[k].append(np.asarray(im)[v])
+    return [np.stack(r) for r in rows]
+
+
+@pytest.mark.parametrize("mag", [0.02, 0.01])
+def test_first_order_matches_exact_rows(x64, mag):
+    scene = [jnp.asarray(a) for a in random_scene(3, n=60)]
+    T = jnp.asarray(pose(3))
+    xi = np.random.default_rng(5).normal(size=6)
+    xi = mag * xi / np.linalg.norm(xi)
+    images, d_images = linearize_pose(scene, CAM, T)
+    approx, _ = rolling_shutter(images, d_images, jnp.asarray(xi), READOUT)
+    exact = exact_rs(scene, T, xi)
+    for one_pose, first_order, rs in zip(images, approx, exact):
+        # mean, not max: a splat crossing the 1/255 opacity cutoff is a step no derivative sees
+        err0 = np.abs(np.asarray(one_pose) - rs).mean()
+        err1 = np.abs(np.asarray(first_order) - rs).mean()
+        assert err0 > 1e-4  # the shutter matters at this motion
+        assert err1 < 0.1 * err0, (err1, err0)
+
+
+def test_first_order_error_is_quadratic(x64):
+    scene = [jnp.asarray(a) for a in random_scene(4, n=60)]
+    T = jnp.asarray(pose(4))
+    xi0 = np.random.default_rng(6).normal(size=6)
+    images, d_images = linearize_pose(scene, CAM, T)
+    errs = []
+    for mag in (0.02, 0.01):
+        xi = mag * xi0 / np.linalg.norm(xi0)
+        approx, _ = rolling_shutter(images, d_images, jnp.asarray(xi), READOUT)
+        errs.append(np.abs(np.asarray(approx[0]) - exact_rs(scene, T, xi)[0]).mean())
+    assert errs[1] < 0.5 * errs[0], errs  # faster than linear (0.25 ideal; cutoff steps are first order)
+
+
+def test_tangents_scale_by_row():
+    H = CAM.height
+    images = (jnp.zeros((H, 4, 3)), jnp.zeros((H, 4)), jnp.zeros((H, 4)))
+    d = (jnp.ones((6, H, 4, 3)), jnp.ones((6, H, 4)), jnp.ones((6, H, 4)))
+    shifted, d2 = rolling_shutter(images, d, jnp.ones(6), 0.5)
+    kappa = 0.5 * ((np.arange(H) + 0.5) / H - 0.5)
+    np.testing.assert_allclose(np.asarray(d2[1][2, :, 0]), 1 + kappa, rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(shifted[0][:, 1, 2]), 6 * kappa, rtol=1e-5)
+    # the middle of the frame is the pose's own row: no shift there
+    assert abs(float(shifted[1][H // 2, 0])) < 6 * 0.5 / H + 1e-6
+
+
+def test_tum_readout_from_family_file_or_argument(tmp_path):
+    from synthetic_tum import render_frames, write_sequence
+
+    from udgs_jax.data.tum import ROLLING_SHUTTER, DataError, TumSequence
+
+    seq = write_sequence(tmp_path, render_frames(2))
+    assert TumSequence(seq).rolling_shutter == 0.0  # the file written with the rendered frames
+    (seq / "rolling_shutter.txt").unlink()
+    assert TumSequence(seq).rolling_shutter == ROLLING_SHUTTER["freiburg3"]
+    assert TumSequence(seq, rolling_shutter=0.7).rolling_shutter == 0.7
+    (seq / "rolling_shutter.txt").write_text("fast\n")
+    with pytest.raises(DataError, match="rolling_shutter.txt"):
+        TumSequence(seq)
+
+
+def test_camera_settings_respects_set():
+    from experiments.tum import camera_settings
+    from udgs_jax.slam import SlamConfig
+
+    class Seq:
+        rolling_shutter, name = 0.3, "rgbd_dataset_freiburg3_x"
+
+    cfg = SlamConfig()
+    assert camera_settings(cfg, Seq, {}).track_rolling_shutter == 0.3
+    off = cfg.replace(track_rolling_shutter=0.0)
+    assert camera_settings(off, Seq, {"track_rolling_shutter": 0.0}).track_rolling_shutter == 0.0
+    assert camera_settings(cfg.replace(track_rolling_shutter=0.5), Seq, {}).track_rolling_shutter == 0.5
