@@ -113,3 +113,4 @@ def test_camera_settings_respects_set():
     off = cfg.replace(track_rolling_shutter=0.0)
     assert camera_settings(off, Seq, {"track_rolling_shutter": 0.0}).track_rolling_shutter == 0.0
     assert camera_settings(cfg.replace(track_rolling_shutter=0.5), Seq, {}).track_rolling_shutter == 0.5
+    assert camera_settings(cfg.replace(track_method="adam"), Seq, {}).track_rolling_shutter == 0.0
