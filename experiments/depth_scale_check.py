@@ -7,8 +7,9 @@ takes its metric scale from that depth (ours, ORB-SLAM3 RGB-D) comes out 1 % sho
 motion capture however well it tracks. For frame pairs ``(i, i + gap)`` with ground-truth
 poses, each textured pixel of frame ``i`` (Sobel magnitude above ``--min-grad``) is lifted
 with its sensor depth times a trial factor ``s``, moved by the ground-truth relative pose,
-projected into frame ``i + gap`` (pixels near a depth discontinuity left out) and compared in grey level (bilinear sample, the pair's
-median brightness offset removed, the error truncated at 30 levels). Per depth range, the
+projected into frame ``i + gap`` (pixels near a depth discontinuity left out) and compared
+in grey level (bilinear sample, the pair's median brightness offset removed, the error
+truncated at 30 levels). Per depth range, the
 cost summed over pairs is minimised over ``s`` (grid, then a parabola through the best three
 samples); a bootstrap over the pairs gives an interval. ``s > 1``: the depth reads short
 (the scene is farther than the sensor says). ``--focal`` also scans a common factor on

@@ -272,8 +272,9 @@ def _resume_session(path: Path, seq, cfg):
 def camera_settings(cfg, seq, overrides: dict):
     """The config with what the dataset knows of its camera: the RGB rolling-shutter readout
     (``TumSequence.rolling_shutter``) becomes ``track_rolling_shutter`` unless ``--set`` gives
-    that key (GN tracking only); a config that holds 0 is taken for 'not said' (the default YAML lists every key)."""
-    rs = float(getattr(seq, "rolling_shutter", 0.0) or 0.0)
+    that key (GN tracking only); a config that holds 0 is taken for 'not said' (the default
+    YAML lists every key)."""
+    rs = float(getattr(seq, "rolling_shutter", 0.0))
     if "track_rolling_shutter" in overrides or cfg.track_rolling_shutter != 0 or rs == 0 or cfg.track_method != "gn":
         return cfg  # (Adam tracking, e.g. the monocular overlay's, has no shutter model)
     logging.info("rolling shutter: tracking models a readout of %.2f frame intervals (the %s camera; "

@@ -14,7 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from test_slam import FAST, _scene, _trajectory
-from udgs_jax.data.tum import TumSequence, calibration
+from udgs_jax.data.tum import ROLLING_SHUTTER_FILE, TumSequence, calibration
 from udgs_jax.data.trajectory import rotmat_to_quat_xyzw_np
 from udgs_jax.slam import SlamConfig
 from udgs_jax.splatting import render
@@ -77,7 +77,7 @@ def write_sequence(root: Path, frames, name: str = "rgbd_dataset_freiburg3_synth
     (seq / "rgb.txt").write_text("\n".join(rgb_l) + "\n")
     (seq / "depth.txt").write_text("\n".join(dep_l) + "\n")
     (seq / "groundtruth.txt").write_text("\n".join(gt_l) + "\n")
-    (seq / "rolling_shutter.txt").write_text("0\n")  # rendered: a global shutter, not the freiburg3 camera's
+    (seq / ROLLING_SHUTTER_FILE).write_text("0\n")  # rendered: a global shutter, not the freiburg3 camera's
     return seq
 
 

@@ -61,7 +61,7 @@ def test_first_order_matches_exact_rows(x64, mag):
         assert err1 < 0.1 * err0, (err1, err0)
 
 
-def test_first_order_error_is_quadratic(x64):
+def test_first_order_error_shrinks_faster_than_linearly(x64):
     scene = [jnp.asarray(a) for a in random_scene(4, n=60)]
     T = jnp.asarray(pose(4))
     xi0 = np.random.default_rng(6).normal(size=6)
@@ -110,7 +110,6 @@ def test_camera_settings_respects_set():
 
     cfg = SlamConfig()
     assert camera_settings(cfg, Seq, {}).track_rolling_shutter == 0.3
-    off = cfg.replace(track_rolling_shutter=0.0)
-    assert camera_settings(off, Seq, {"track_rolling_shutter": 0.0}).track_rolling_shutter == 0.0
+    assert camera_settings(cfg, Seq, {"track_rolling_shutter": 0.0}).track_rolling_shutter == 0.0
     assert camera_settings(cfg.replace(track_rolling_shutter=0.5), Seq, {}).track_rolling_shutter == 0.5
     assert camera_settings(cfg.replace(track_method="adam"), Seq, {}).track_rolling_shutter == 0.0

@@ -387,7 +387,8 @@ class TumSequence:
             try:
                 v = float(f.read_text().split()[0])
             except (ValueError, IndexError):
-                raise DataError(f"{f}: expected one number (the RGB readout as a fraction of the frame interval)") from None
+                raise DataError(f"{f}: expected one number (the RGB readout as a fraction of the frame "
+                                "interval)") from None
             if not -1.0 <= v <= 1.0:
                 raise DataError(f"{f}: readout {v} outside [-1, 1] frame intervals")
             return v

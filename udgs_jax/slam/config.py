@@ -63,9 +63,9 @@ DOCS: dict[str, str] = {
     "frame's (6x6). Off as Adam's track_lr_exposure 0: solved per frame, it drifts with the map colours along their "
     "shared gauge (measured on fr1_xyz: (a, b) -> (-0.06, -0.06) in 30 frames, rendered PSNR -4 dB).",
     "track_rolling_shutter": "Rolling-shutter readout of the RGB camera as a fraction of the frame interval (top row "
-    "first; negative: bottom row first; 0 = global shutter). 'gn' then models row v as seen at the pose moved by kappa(v) = R (v / H - 1/2) of the "
-    "frame-to-frame motion, to first order through the pose Jacobian it already has; the pose is the middle row's. "
-    "Tracking only: mapping renders each keyframe at one pose.",
+    "first; negative: bottom row first; 0 = global shutter). 'gn' then models row v as seen at the pose moved by "
+    "kappa(v) = R (v / H - 1/2) of the frame-to-frame motion, to first order through the pose Jacobian it already has; "
+    "the pose is the middle row's. Tracking only (Adam ignores it): mapping renders each keyframe at one pose.",
     "track_lm_damping": "Initial Levenberg-Marquardt damping mu of (H + mu diag H) delta = -g (adapted per step).",
     "track_huber": "'gn' Huber threshold in robust standard deviations (1.4826 x median |r|, re-estimated at each "
     "linearisation, per colour / depth term; the first linearisations start at 4 and shrink to it): least squares "
