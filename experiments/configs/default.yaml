@@ -94,6 +94,16 @@ kf_depth_fuse: false
 kf_fuse_weight: 1.0
 # kf_depth_fuse only where the map's and the prior's depths differ by less than this fraction.
 kf_fuse_gate: 0.2
+# A new keyframe's depth (target and seeds) is its prior with the shape corrected by multi-view stereo against the previous keyframes at their tracked poses (udgs_jax.depth.multiview: a ZNCC depth sweep around the prior, the confident pixels spread by normalised convolution).
+kf_depth_mvs: false
+# Previous keyframes the sweep scores against (kf_depth_mvs); a pixel is kept where two agree.
+mvs_sources: 3
+# Depth hypotheses of the sweep, evenly spaced in log over [1 / mvs_range, mvs_range] x the prior.
+mvs_hypotheses: 48
+# The sweep's largest factor between the true depth and the prior's.
+mvs_range: 3.0
+# Spread of the sweep's corrections, as a fraction of the image width (Gaussian sigma).
+mvs_sigma: 0.06
 # New keyframe when covisibility IoU with the last keyframe is below this (and kf_min_dist holds).
 kf_iou: 0.9
 # ... and translation since the last keyframe exceeds this fraction of its median depth.

@@ -95,6 +95,13 @@ DOCS: dict[str, str] = {
     "(multi-view evidence), on pixels within kf_fuse_gate of each other; else the raw prediction.",
     "kf_fuse_weight": "Weight of the map's depth relative to the prior's in kf_depth_fuse.",
     "kf_fuse_gate": "kf_depth_fuse only where the map's and the prior's depths differ by less than this fraction.",
+    "kf_depth_mvs": "A new keyframe's depth (target and seeds) is its prior with the shape corrected by multi-view "
+    "stereo against the previous keyframes at their tracked poses (udgs_jax.depth.multiview: a ZNCC depth sweep "
+    "around the prior, the confident pixels spread by normalised convolution).",
+    "mvs_sources": "Previous keyframes the sweep scores against (kf_depth_mvs); a pixel is kept where two agree.",
+    "mvs_hypotheses": "Depth hypotheses of the sweep, evenly spaced in log over [1 / mvs_range, mvs_range] x the prior.",
+    "mvs_range": "The sweep's largest factor between the true depth and the prior's.",
+    "mvs_sigma": "Spread of the sweep's corrections, as a fraction of the image width (Gaussian sigma).",
     # -- keyframes ----------------------------------------------------------------------
     "kf_iou": "New keyframe when covisibility IoU with the last keyframe is below this (and kf_min_dist holds).",
     "kf_min_dist": "... and translation since the last keyframe exceeds this fraction of its median depth.",
@@ -213,6 +220,11 @@ class SlamConfig:
     kf_depth_fuse: bool = False
     kf_fuse_weight: float = 1.0
     kf_fuse_gate: float = 0.2
+    kf_depth_mvs: bool = False
+    mvs_sources: int = 3
+    mvs_hypotheses: int = 48
+    mvs_range: float = 3.0
+    mvs_sigma: float = 0.06
 
     kf_iou: float = 0.9
     kf_min_dist: float = 0.05
@@ -280,6 +292,8 @@ class SlamConfig:
             raise ValueError("align_gain must be in (0, 1], align_max_step and align_anchor_kfs >= 0")
         if not (self.geo_kernel_scale > 0 and self.prior_conf_tau > 0 and self.kf_fuse_gate > 0 and self.kf_fuse_weight >= 0):
             raise ValueError("geo_kernel_scale, prior_conf_tau, kf_fuse_gate must be > 0 and kf_fuse_weight >= 0")
+        if self.mvs_sources < 2 or self.mvs_hypotheses < 5 or not self.mvs_range > 1 or not self.mvs_sigma > 0:
+            raise ValueError("mvs_sources must be >= 2, mvs_hypotheses >= 5, mvs_range > 1 and mvs_sigma > 0")
         if self.iqr_mode not in ("local", "global"):
             raise ValueError(f"iqr_mode must be local or global, got {self.iqr_mode!r}")
         if self.init_pose not in ("identity", "gt"):

@@ -17,6 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from udgs_jax import gaussians as G
+from udgs_jax.depth import multiview as MV
 from udgs_jax.densify import densify
 from udgs_jax.geometry import Camera
 from udgs_jax.seeding import seed_gaussians
@@ -68,6 +69,30 @@ def add_keyframe(state: SlamState, host: HostState, fd: FrameData, depth: jnp.nd
     )
     state, host = update_window(state, host, slot, cfg)
     return state, host, {"new": int(len(slots)), "densified": int(n_dens), "pruned": int(n_pruned)}
+
+
+def multiview_depth(state: SlamState, n_keyframes: int, fd: FrameData, depth: jnp.ndarray, T_cw: np.ndarray,
+                    cam: Camera, cfg: SlamConfig) -> tuple[jnp.ndarray, dict]:
+    """``kf_depth_mvs``: the depth a new keyframe takes (its target and seeds), the prior
+    ``depth`` [H, W] with its shape corrected by a depth sweep against the newest
+    ``mvs_sources`` keyframes at their current poses (:mod:`udgs_jax.depth.multiview`).
+    The sources are a fixed number of slots (the missing ones masked), so the sweep
+    compiles once. Returns ``(depth, {"mvs_confident", "mvs_correction"})``: the fraction of
+    valid pixels the sweep was sure of and the mean |log factor| applied."""
+    n = cfg.mvs_sources
+    slots = np.array([max(n_keyframes - 1 - j, 0) for j in range(n)])
+    ok = np.array([n_keyframes - 1 - j >= 0 for j in range(n)])
+    kfs = state.kfs
+    src_rgb = kfs.rgb[slots].astype(jnp.float32) / 255.0
+    T_src_ref = kfs.poses[slots] @ jnp.asarray(np.linalg.inv(T_cw), jnp.float32)[None]
+    sw = MV.sweep_depth(fd.rgb, src_rgb, T_src_ref, depth, fd.depth_valid, cam, n_hyp=cfg.mvs_hypotheses,
+                        s_max=cfg.mvs_range, src_ok=jnp.asarray(ok))
+    out, corr = MV.corrected_prior(depth, fd.depth_valid, sw, sigma=cfg.mvs_sigma * cam.width)
+    v = np.asarray(fd.depth_valid)
+    nv = max(int(v.sum()), 1)
+    stats = {"mvs_confident": float(np.asarray(sw.confident & fd.depth_valid).sum() / nv),
+             "mvs_correction": float(np.abs(np.asarray(corr))[v].sum() / nv)}
+    return out, stats
 
 
 def store_keyframe(state: SlamState, slot: int, fd: FrameData, depth: jnp.ndarray, T_cw: np.ndarray, frame_idx: int,

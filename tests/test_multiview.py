@@ -1,0 +1,167 @@
+"""The multi-view depth sweep (udgs_jax.depth.multiview): its cost volume against the slow
+float64 reference, and the depth it recovers on an exactly rendered scene whose prior is
+wrong in shape (a board in front of a wall, the prior putting both at one depth)."""
+import numpy as np
+import jax.numpy as jnp
+import pytest
+
+from udgs_jax.depth import multiview as MV
+from udgs_jax.geometry import Camera
+
+
+def _texture(x, y, seed):
+    """Grey texture on a plane's coordinates (metres): a sum of sinusoids (smooth, exact)."""
+    rng = np.random.default_rng(seed)
+    g = np.full(np.shape(x), 0.5)
+    for _ in range(12):
+        f = rng.uniform(20, 90, 2) * rng.choice([-1, 1], 2)
+        g += 0.04 * np.sin(f[0] * x + f[1] * y + rng.uniform(0, 6.3))
+    return np.clip(g, 0, 1)
+
+
+def _render(cam: Camera, T_cw: np.ndarray):
+    """RGB [H, W, 3] and depth [H, W] of a wall at z = 2.4 (world) with a board at z = 1.2
+    covering x in [-0.3, 0.2], y in [-0.25, 0.3], by ray casting."""
+    H, W = cam.height, cam.width
+    u, v = np.meshgrid(np.arange(W), np.arange(H))
+    d_c = np.stack([(u - cam.cx) / cam.fx, (v - cam.cy) / cam.fy, np.ones_like(u, float)], -1)
+    R, t = T_cw[:3, :3], T_cw[:3, 3]
+    o = -R.T @ t
+    d_w = d_c @ R  # rows: R^T d
+    img = np.zeros((H, W)); depth = np.zeros((H, W))
+    hit = np.zeros((H, W), bool)
+    for z0, seed, box in ((1.2, 1, (-0.3, 0.2, -0.25, 0.3)), (2.4, 2, None)):
+        s = (z0 - o[2]) / d_w[..., 2]
+        p = o + s[..., None] * d_w
+        inside = s > 0
+        if box is not None:
+            inside &= (p[..., 0] > box[0]) & (p[..., 0] < box[1]) & (p[..., 1] > box[2]) & (p[..., 1] < box[3])
+        take = inside & ~hit
+        img[take] = _texture(p[..., 0], p[..., 1], seed)[take]
+        depth[take] = s[take]  # the camera-space z of the hit (d_c has z = 1)
+        hit |= take
+    return np.repeat(img[..., None], 3, -1).astype(np.float32), depth.astype(np.float32)
+
+
+def _pose(tx, ty, tz=0.0):
+    T = np.eye(4)
+    T[:3, 3] = -np.array([tx, ty, tz])  # camera at (tx, ty, tz), looking down +z
+    return T
+
+
+CAM = Camera(140.0, 140.0, 63.5, 47.5, 128, 96)
+
+
+@pytest.fixture(scope="module")
+def scene():
+    T_ref = _pose(0.0, 0.0)
+    T_src = [_pose(0.08, 0.0), _pose(-0.07, 0.02), _pose(0.03, -0.08)]
+    ref, depth = _render(CAM, T_ref)
+    srcs = np.stack([_render(CAM, T)[0] for T in T_src])
+    T_sr = np.stack([T @ np.linalg.inv(T_ref) for T in T_src]).astype(np.float32)
+    # the prior's shape error: the board and the wall at nearly one depth, the wall short
+    prior = np.where(depth < 1.8, depth * 1.25, depth * 0.6).astype(np.float32)
+    return ref, srcs, T_sr, depth, prior
+
+
+def test_box_sum_matches_window_sums():
+    x = np.random.default_rng(0).random((7, 9)).astype(np.float32)
+    got = np.asarray(MV.box_sum(jnp.asarray(x), 2))
+    want = np.array([[x[max(i - 2, 0):i + 3, max(j - 2, 0):j + 3].sum() for j in range(9)] for i in range(7)])
+    np.testing.assert_allclose(got, want, rtol=1e-5)
+
+
+def test_cost_volume_matches_float64_reference():
+    cam = Camera(40.0, 40.0, 11.5, 9.5, 24, 20)
+    ref, depth = _render(cam, _pose(0, 0))
+    T_src = [_pose(0.1, 0.0), _pose(-0.05, 0.05)]
+    srcs = np.stack([_render(cam, T)[0] for T in T_src])
+    T_sr = np.stack([T @ np.linalg.inv(_pose(0, 0)) for T in T_src]).astype(np.float32)
+    prior = (depth * 1.3).astype(np.float32)
+    valid = depth > 0
+    got = np.asarray(MV.cost_volume(jnp.asarray(ref), jnp.asarray(srcs), jnp.asarray(T_sr), jnp.asarray(prior),
+                                    jnp.asarray(valid), cam, n_hyp=7, s_max=2.0, radius=2))
+    want, _ = MV.sweep_depth_reference(ref, srcs, T_sr, prior, valid, cam, n_hyp=7, s_max=2.0, radius=2)
+    fin = np.isfinite(want)
+    assert fin.mean() > 0.5
+    np.testing.assert_array_equal(np.isfinite(got), fin)
+    np.testing.assert_allclose(got[fin], want[fin], atol=2e-3)
+
+
+def test_sweep_recovers_the_depth_the_prior_got_wrong(scene):
+    ref, srcs, T_sr, depth, prior = scene
+    valid = jnp.asarray(depth > 0)
+    r = MV.sweep_depth(jnp.asarray(ref), jnp.asarray(srcs), jnp.asarray(T_sr), jnp.asarray(prior), valid, CAM)
+    conf = np.asarray(r.confident)
+    err = np.abs(np.asarray(r.depth) - depth) / depth
+    assert conf.mean() > 0.2, conf.mean()
+    assert np.median(err[conf]) < 0.01 and (err[conf] < 0.05).mean() > 0.95
+    # both surfaces are found, not only the one the prior is nearer to (the far wall's
+    # disparities are half the board's: fewer of its pixels pass the uniqueness test)
+    for surf, frac in ((depth < 1.8, 0.4), (depth > 1.8, 0.08)):
+        assert (conf & surf).sum() > frac * surf.sum()
+    # where it is not confident, the prior is returned as it was
+    np.testing.assert_array_equal(np.asarray(r.depth)[~conf], prior[~conf])
+    fixed, corr = MV.corrected_prior(jnp.asarray(prior), valid, r, sigma=6.0)
+    rel = lambda d: float(np.mean(np.abs(np.asarray(d) - depth) / depth))
+    assert rel(fixed) < 0.3 * rel(prior), (rel(fixed), rel(prior))
+    np.testing.assert_allclose(np.asarray(fixed)[conf], np.asarray(r.depth)[conf], rtol=1e-5)
+
+
+def test_no_parallax_no_confidence(scene):
+    """Sources at the reference's own centre (pure rotation) cannot measure depth."""
+    ref, _, _, depth, prior = scene
+    T = np.eye(4)
+    c, s = np.cos(0.03), np.sin(0.03)
+    T[:3, :3] = [[c, 0, s], [0, 1, 0], [-s, 0, c]]
+    srcs = np.stack([_render(CAM, T @ _pose(0, 0))[0]] * 2)
+    T_sr = np.stack([T, T]).astype(np.float32)
+    r = MV.sweep_depth(jnp.asarray(ref), jnp.asarray(srcs), jnp.asarray(T_sr), jnp.asarray(prior),
+                       jnp.asarray(depth > 0), CAM)
+    assert not np.asarray(r.confident).any()
+
+
+def test_one_source_is_not_enough(scene):
+    """A pixel needs two sources that agree: with one taking part nothing is confident."""
+    ref, srcs, T_sr, depth, prior = scene
+    r = MV.sweep_depth(jnp.asarray(ref), jnp.asarray(srcs), jnp.asarray(T_sr), jnp.asarray(prior),
+                       jnp.asarray(depth > 0), CAM, src_ok=jnp.asarray([True, False, False]))
+    assert not np.asarray(r.confident).any()
+
+
+def test_slam_keyframes_take_the_swept_depth():
+    """``kf_depth_mvs`` in a run over the ray-cast scene: the prior puts the board and the
+    wall at the wrong depth ratio; the keyframes that have two earlier keyframes to sweep
+    against store a depth much nearer the truth, and the run reports how much of it the
+    sweep was sure of. The poses are the ground truth (``oracle_poses``): the test is of the
+    keyframe path, not of tracking against a map seeded from a wrong prior."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from test_slam import FAST  # noqa: E402
+
+    from udgs_jax.data.tum import Frame
+    from udgs_jax.slam import SlamConfig, run
+
+    frames = []
+    for k in range(9):
+        T_cw = _pose(0.025 * k, 0.008 * k)
+        rgb, depth = _render(CAM, T_cw)
+        frames.append(Frame(k, 0.1 * k, (rgb * 255).round().astype(np.uint8), depth, np.linalg.inv(T_cw),
+                            np.ones((CAM.height, CAM.width), bool), CAM))
+    bad = lambda fr: np.where(fr.depth < 1.8, fr.depth * 1.25, fr.depth * 0.6).astype(np.float32)  # noqa: E731
+    # the agreement test judges depth by the prior, which is wrong here by design
+    cfg = SlamConfig(**FAST).replace(kf_depth_mvs=True, lost_agreement=0.0, kf_depth_fuse=False, oracle_poses=True,
+                                     optimize_kf_poses=False)
+    res = run(frames, cfg, bad)
+    assert not res.diverged
+    kf = [f for f in res.frame_info if f.get("keyframe") and "mvs_confident" in f]
+    assert kf and all(0.0 <= f["mvs_confident"] <= 1.0 for f in kf)
+    late = [(slot, fi) for slot, fi in enumerate(res.kf_frames) if slot >= 2]
+    assert late
+    for slot, fi in late:
+        true = frames[fi].depth
+        err = lambda d: float(np.mean(np.abs(d - true) / true))  # noqa: E731
+        stored = np.asarray(res.state.kfs.depth[slot])
+        assert err(stored) < 0.5 * err(bad(frames[fi])), (fi, err(stored), err(bad(frames[fi])))
