@@ -131,9 +131,9 @@ def test_one_source_is_not_enough(scene):
 
 def test_slam_keyframes_take_the_swept_depth():
     """``kf_depth_mvs`` in a run over the ray-cast scene: the prior puts the board and the
-    wall at the wrong depth ratio; the keyframes that have two earlier keyframes to sweep
-    against store a depth much nearer the truth, and the run reports how much of it the
-    sweep was sure of. The poses are the ground truth (``oracle_poses``): the test is of the
+    wall at the wrong depth ratio; the keyframes that have two earlier keyframes (or two
+    later ones) to sweep against store a depth much nearer the truth, and the run reports
+    how much of it the sweep was sure of. The poses are the ground truth (``oracle_poses``): the test is of the
     keyframe path, not of tracking against a map seeded from a wrong prior."""
     import sys
     from pathlib import Path
@@ -158,8 +158,10 @@ def test_slam_keyframes_take_the_swept_depth():
     assert not res.diverged
     kf = [f for f in res.frame_info if f.get("keyframe") and "mvs_confident" in f]
     assert kf and all(0.0 <= f["mvs_confident"] <= 1.0 for f in kf)
-    late = [(slot, fi) for slot, fi in enumerate(res.kf_frames) if slot >= 2]
-    assert late
+    # swept when made (two earlier keyframes) or again later (two keyframes after it)
+    n = len(res.kf_frames)
+    late = [(slot, fi) for slot, fi in enumerate(res.kf_frames) if slot >= 2 or slot <= n - 3]
+    assert len(late) >= 2 and late[0][0] == 0
     for slot, fi in late:
         true = frames[fi].depth
         err = lambda d: float(np.mean(np.abs(d - true) / true))  # noqa: E731

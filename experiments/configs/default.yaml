@@ -20,6 +20,8 @@ align_depth: none
 align_anchor_kfs: 0
 # With align_anchor_kfs, measure against the anchor Gaussians only where they are the full map's visible surface (their depth within 5 % of the map's): rendered alone they also show through what later keyframes placed in front of them.
 align_anchor_visible: true
+# With align_anchor_kfs, a frame where the anchor keyframes are not in view: 'map' measures the scale against the whole map, 'hold' keeps the running scale (the network's own scale carries the map's).
+align_unanchored: map
 # The frame's log scale moves this fraction of the way from the running scale to its measurement (1 = each frame on its own, the measurement alone; smaller damps a runaway).
 align_gain: 1.0
 # ... by at most this much per frame in log scale (0 = unbounded).

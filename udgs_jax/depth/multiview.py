@@ -73,19 +73,13 @@ def grey(rgb: jnp.ndarray) -> jnp.ndarray:
 
 def box_sum(x: jnp.ndarray, r: int) -> jnp.ndarray:
     """Sum over the ``(2r+1) x (2r+1)`` window around each pixel of ``x [..., H, W]``, the
-    window clipped at the borders (an integral image: cost independent of ``r``)."""
-    H, W = x.shape[-2:]
-    c = jnp.cumsum(jnp.cumsum(x, -2), -1)
-    c = jnp.pad(c, [(0, 0)] * (x.ndim - 2) + [(1, 0), (1, 0)])
-    i0 = np.clip(np.arange(H) - r, 0, H)
-    i1 = np.clip(np.arange(H) + r + 1, 0, H)
-    j0 = np.clip(np.arange(W) - r, 0, W)
-    j1 = np.clip(np.arange(W) + r + 1, 0, W)
-    A = c[..., i1, :][..., :, j1]
-    B = c[..., i0, :][..., :, j1]
-    C = c[..., i1, :][..., :, j0]
-    D = c[..., i0, :][..., :, j0]
-    return A - B - C + D
+    window clipped at the borders (zero padding). Separable windowed sums: on the CPU 4x
+    faster than running sums (``cumsum``), and without their cancellation in float32."""
+    nd = x.ndim
+    k = 2 * r + 1
+    ones = (1,) * nd
+    y = jax.lax.reduce_window(x, 0.0, jax.lax.add, ones[:-2] + (k, 1), ones, [(0, 0)] * (nd - 2) + [(r, r), (0, 0)])
+    return jax.lax.reduce_window(y, 0.0, jax.lax.add, ones[:-1] + (k,), ones, [(0, 0)] * (nd - 1) + [(r, r)])
 
 
 def bilinear(img: jnp.ndarray, u: jnp.ndarray, v: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
@@ -114,12 +108,8 @@ def _zncc_cost(ref_stats, warped, inside, r: int, eps: float):
     window's samples that fall inside the source. ``ref_stats``: (R, R^2) for masking."""
     R, R2 = ref_stats
     m = inside.astype(warped.dtype)
-    n = box_sum(m, r)
-    sr = box_sum(m * R, r)
-    srr = box_sum(m * R2, r)
-    ss = box_sum(warped, r)  # warped is 0 outside
-    sss = box_sum(warped * warped, r)
-    srs = box_sum(warped * R, r)
+    # warped is 0 outside: its sums need no mask
+    n, sr, srr, ss, sss, srs = box_sum(jnp.stack([m, m * R, m * R2, warped, warped * warped, warped * R]), r)
     nn = jnp.maximum(n, 1.0)
     cov = srs - sr * ss / nn
     vr = srr - sr * sr / nn

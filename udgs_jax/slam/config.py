@@ -26,6 +26,8 @@ DOCS: dict[str, str] = {
     "'none', 'scale' (robust median ratio) or 'scale_shift' (scale, then the mean offset on inliers).",
     "align_anchor_kfs": "Measure the alignment scale against the Gaussians of the first this many keyframes "
     "where they cover the view (the map's scale is theirs), else against the whole map (0 = whole map always).",
+    "align_unanchored": "With align_anchor_kfs, a frame where the anchor keyframes are not in view: 'map' measures the "
+    "scale against the whole map, 'hold' keeps the running scale (the network's own scale carries the map's).",
     "align_anchor_visible": "With align_anchor_kfs, measure against the anchor Gaussians only where they are the full map's visible surface (their depth within 5 % of the map's): rendered alone they also show through what later keyframes placed in front of them.",
     "align_gain": "The frame's log scale moves this fraction of the way from the running scale to its "
     "measurement (1 = each frame on its own, the measurement alone; smaller damps a runaway).",
@@ -182,6 +184,7 @@ class SlamConfig:
     align_depth: str = "none"
     align_anchor_kfs: int = 0
     align_anchor_visible: bool = True
+    align_unanchored: str = "map"
     align_gain: float = 1.0
     align_max_step: float = 0.0
     prior_conf: str = "none"
@@ -294,6 +297,8 @@ class SlamConfig:
             raise ValueError("geo_kernel_scale, prior_conf_tau, kf_fuse_gate must be > 0 and kf_fuse_weight >= 0")
         if self.mvs_sources < 2 or self.mvs_hypotheses < 5 or not self.mvs_range > 1 or not self.mvs_sigma > 0:
             raise ValueError("mvs_sources must be >= 2, mvs_hypotheses >= 5, mvs_range > 1 and mvs_sigma > 0")
+        if self.align_unanchored not in ("map", "hold"):
+            raise ValueError(f"align_unanchored must be map or hold, got {self.align_unanchored!r}")
         if self.iqr_mode not in ("local", "global"):
             raise ValueError(f"iqr_mode must be local or global, got {self.iqr_mode!r}")
         if self.init_pose not in ("identity", "gt"):

@@ -71,28 +71,53 @@ def add_keyframe(state: SlamState, host: HostState, fd: FrameData, depth: jnp.nd
     return state, host, {"new": int(len(slots)), "densified": int(n_dens), "pruned": int(n_pruned)}
 
 
-def multiview_depth(state: SlamState, n_keyframes: int, fd: FrameData, depth: jnp.ndarray, T_cw: np.ndarray,
-                    cam: Camera, cfg: SlamConfig) -> tuple[jnp.ndarray, dict]:
-    """``kf_depth_mvs``: the depth a new keyframe takes (its target and seeds), the prior
-    ``depth`` [H, W] with its shape corrected by a depth sweep against the newest
-    ``mvs_sources`` keyframes at their current poses (:mod:`udgs_jax.depth.multiview`).
-    The sources are a fixed number of slots (the missing ones masked), so the sweep
-    compiles once. Returns ``(depth, {"mvs_confident", "mvs_correction"})``: the fraction of
-    valid pixels the sweep was sure of and the mean |log factor| applied."""
+def sweep_sources(state: SlamState, ref_rgb: jnp.ndarray, prior: jnp.ndarray, valid: jnp.ndarray, T_cw,
+                  slots: list[int], cam: Camera, cfg: SlamConfig) -> tuple[jnp.ndarray, dict]:
+    """The prior ``[H, W]`` of a view at ``T_cw`` with its shape corrected by a depth sweep
+    against the keyframes ``slots`` at their current poses (:mod:`udgs_jax.depth.multiview`).
+    The sources are padded to ``mvs_sources`` slots (the padding masked) so that the sweep
+    compiles once. Returns ``(depth, {"mvs_confident", "mvs_correction"})``: the fraction
+    of valid pixels the sweep was sure of and the mean |log factor| applied."""
     n = cfg.mvs_sources
-    slots = np.array([max(n_keyframes - 1 - j, 0) for j in range(n)])
-    ok = np.array([n_keyframes - 1 - j >= 0 for j in range(n)])
+    slots = list(slots)[:n]
+    ok = np.array([j < len(slots) for j in range(n)])
+    idx = np.array([slots[j] if j < len(slots) else (slots[0] if slots else 0) for j in range(n)])
     kfs = state.kfs
-    src_rgb = kfs.rgb[slots].astype(jnp.float32) / 255.0
-    T_src_ref = kfs.poses[slots] @ jnp.asarray(np.linalg.inv(T_cw), jnp.float32)[None]
-    sw = MV.sweep_depth(fd.rgb, src_rgb, T_src_ref, depth, fd.depth_valid, cam, n_hyp=cfg.mvs_hypotheses,
+    src_rgb = kfs.rgb[idx].astype(jnp.float32) / 255.0
+    T_src_ref = kfs.poses[idx] @ jnp.linalg.inv(jnp.asarray(T_cw, jnp.float32))[None]
+    sw = MV.sweep_depth(ref_rgb, src_rgb, T_src_ref, prior, valid, cam, n_hyp=cfg.mvs_hypotheses,
                         s_max=cfg.mvs_range, src_ok=jnp.asarray(ok))
-    out, corr = MV.corrected_prior(depth, fd.depth_valid, sw, sigma=cfg.mvs_sigma * cam.width)
-    v = np.asarray(fd.depth_valid)
+    out, corr = MV.corrected_prior(prior, valid, sw, sigma=cfg.mvs_sigma * cam.width)
+    v = np.asarray(valid)
     nv = max(int(v.sum()), 1)
-    stats = {"mvs_confident": float(np.asarray(sw.confident & fd.depth_valid).sum() / nv),
+    stats = {"mvs_confident": float(np.asarray(sw.confident & valid).sum() / nv),
              "mvs_correction": float(np.abs(np.asarray(corr))[v].sum() / nv)}
     return out, stats
+
+
+def multiview_depth(state: SlamState, n_keyframes: int, fd: FrameData, depth: jnp.ndarray, T_cw: np.ndarray,
+                    cam: Camera, cfg: SlamConfig) -> tuple[jnp.ndarray, dict]:
+    """``kf_depth_mvs``: the depth a new keyframe takes (its target and seeds): the prior
+    ``depth`` swept against the newest ``mvs_sources`` keyframes (:func:`sweep_sources`)."""
+    slots = [n_keyframes - 1 - j for j in range(cfg.mvs_sources) if n_keyframes - 1 - j >= 0]
+    return sweep_sources(state, fd.rgb, depth, fd.depth_valid, T_cw, slots, cam, cfg)
+
+
+def resweep_keyframe(state: SlamState, n_keyframes: int, cam: Camera, cfg: SlamConfig) -> tuple[SlamState, dict]:
+    """``kf_depth_mvs``: once two keyframes follow it, keyframe ``n_keyframes - 3`` has its
+    depth target swept again, against those two and the one before it. A keyframe's first
+    sweep sees only earlier views, and the first two keyframes have too few to be swept at
+    all: they keep the prior's shape error, and being the map's scale anchor
+    (``align_anchor_kfs``) they would hand it on to every later frame's alignment."""
+    j = n_keyframes - 3
+    if j < 0:
+        return state, {}
+    kfs = state.kfs
+    slots = [j + 1, j + 2] + ([j - 1] if j >= 1 else [])
+    d, st = sweep_sources(state, kfs.rgb[j].astype(jnp.float32) / 255.0, kfs.depth[j], kfs.depth_valid[j],
+                          kfs.poses[j], slots, cam, cfg)
+    state = state.replace(kfs=kfs.replace(depth=kfs.depth.at[j].set(d)))
+    return state, {f"resweep_{k[4:]}": v for k, v in st.items()}
 
 
 def store_keyframe(state: SlamState, slot: int, fd: FrameData, depth: jnp.ndarray, T_cw: np.ndarray, frame_idx: int,

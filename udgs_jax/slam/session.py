@@ -38,7 +38,7 @@ from udgs_jax.slam.config import SlamConfig
 from udgs_jax.slam.host import LOST, OK, RELOCALISED, HostState
 from udgs_jax.slam.inputs import SlamError, check_frame, frame_name, prepare_frame
 from udgs_jax.slam.mapping import map_step, refine_step
-from udgs_jax.slam.new_keyframe import add_keyframe, multiview_depth
+from udgs_jax.slam.new_keyframe import add_keyframe, multiview_depth, resweep_keyframe
 from udgs_jax.slam.relocalise import relocalise, tracked_agreement
 from udgs_jax.slam.state import FrameData, SlamState, init_state
 from udgs_jax.slam.tracking import TrackInfo, render_view, track_step
@@ -238,6 +238,9 @@ def _next_frame(ss: Session, frame: Frame, fd: FrameData, times: dict, t0: float
         need = insertion_mask(np.asarray(kf_depth), np.asarray(fd.depth_valid), info.alpha, info.depth_render,
                               cfg.insert_alpha, cfg.insert_depth_err, np.asarray(fd.rgb_valid))
         state, host, edits = add_keyframe(state, host, fd, kf_depth, i, pose_cw, info.visible, need, cam, cfg)
+        if cfg.kf_depth_mvs:
+            state, mvs = resweep_keyframe(state, host.n_keyframes, cam, cfg)
+            info_d.update(mvs)
         info_d["new"] = edits["new"]
         times["host"] += time.perf_counter() - t0
         t0 = time.perf_counter()

@@ -517,6 +517,10 @@ def track_step(state: SlamState, frame: FrameData, cam: Camera, cfg: SlamConfig)
                 front = (out0.alpha > 0.95) & (jnp.abs(d_a - d_full) < ANCHOR_FRONT_TOL * d_full)
             meas_a, n_a = measure_log_scale(out_a, depth, frame.depth_valid, mask=front)
             use_a = (n_a >= ANCHOR_MIN_PX) & jnp.isfinite(meas_a)
+            if cfg.align_unanchored == "hold":
+                # measured against later keyframes, the scale would follow whatever drift the
+                # map has taken on since; held, the network's own scale carries on
+                n = jnp.where(use_a, n, 0)
             meas, n = jnp.where(use_a, meas_a, meas), jnp.where(use_a, n_a, n)
         ok = (n >= 100) & jnp.isfinite(meas)
         log_s = smooth_log_scale(state.depth_log_scale, meas, ok, cfg.align_gain, cfg.align_max_step)
