@@ -27,10 +27,12 @@ pixel is kept (``confident``) only where all of these hold:
 - and at least ``min_agree`` sources have their own best hypothesis within ``exclusion``
   steps of the aggregate's (one source alone is fooled by repeated texture and occlusion).
 
-The defaults were chosen on fr3_teddy frames with ground-truth poses and the sensor's depth
-times 1.5 as the prior (so that the sweep has something to correct): 98 % of the confident
-pixels within 10 % of the sensor, median error 1.2 %, on 7-14 % of the pixels
-(experiments/results/multiview.md).
+The thresholds were chosen on fr3_teddy frames with ground-truth poses (a 7x7 window and
+a loose cost test let a third of the "confident" pixels be off by more than 10 %). With
+them, and a prior with a known shape error, 97-99 % of the confident pixels are within 10 %
+of the sensor, on 11-24 % of the pixels; FastDepth's prior is corrected from AbsRel
+0.50-1.26 to 0.38-0.51 (``python -m experiments.multiview_check``,
+experiments/results/multiview.md).
 
 Everything is static-shaped and jitted once per image size and number of sources;
 hypotheses run one after another (``lax.map``) so that memory stays at a few images per
@@ -224,7 +226,9 @@ def sweep_depth(ref_rgb: jnp.ndarray, src_rgb: jnp.ndarray, T_src_ref: jnp.ndarr
     par = jnp.where(src_ok[:, None, None], jnp.hypot(ua - ub, va - vb), 0.0)
     parallax = jnp.max(par, 0)
 
-    nw = box_sum(jnp.ones((H, W), jnp.float32), radius)
+    # window sizes at the borders, a host constant (XLA would constant-fold the box sum of ones slowly)
+    cnt = lambda n: np.minimum(np.arange(n) + radius, n - 1) - np.maximum(np.arange(n) - radius, 0) + 1
+    nw = jnp.asarray(np.outer(cnt(H), cnt(W)), jnp.float32)
     mean = box_sum(R, radius) / nw
     std = jnp.sqrt(jnp.maximum(box_sum(R * R, radius) / nw - mean * mean, 0.0))
     confident = (valid & (std >= min_std) & (cbest <= max_cost) & (second - cbest >= min_margin)
