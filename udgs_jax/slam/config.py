@@ -385,6 +385,11 @@ MONOCULAR: dict[str, Any] = {
     "geo_kernel": "cauchy",
     # a keyframe's depth target becomes the prior fused with the multi-view map
     "kf_depth_fuse": True,
+    # ... and, before that, the prior with its shape corrected by a depth sweep against the
+    # neighbouring keyframes (experiments/results/multiview.md: fr3_teddy 60 frames 6.5 ->
+    # 2.5 cm and 23.7 -> 27.5 dB, fr1_xyz 0.56 -> 0.52 cm and 20.5 -> 23.8 dB; over all 200
+    # fr3_teddy frames a failure with it and without it, 19.4 against 17.8 cm)
+    "kf_depth_mvs": True,
     # seed new Gaussians only where the prior disagrees with the map by > 25 % (at 10 % the
     # map grew to 2.5-4x the sensor run's: every frame's shape error looked like new surface)
     "insert_depth_err": 0.25,
