@@ -167,3 +167,23 @@ def test_slam_keyframes_take_the_swept_depth():
         err = lambda d: float(np.mean(np.abs(d - true) / true))  # noqa: E731
         stored = np.asarray(res.state.kfs.depth[slot])
         assert err(stored) < 0.5 * err(bad(frames[fi])), (fi, err(stored), err(bad(frames[fi])))
+
+
+def test_reduced_sweep_recovers_the_depth_at_full_resolution(scene):
+    """The sweep on 2x2 block means, brought back to full resolution: still the true depth
+    where sure, the prior elsewhere."""
+    ref, srcs, T_sr, depth, prior = scene
+    valid = jnp.asarray(depth > 0)
+    r = MV.sweep_depth_reduced(jnp.asarray(ref), jnp.asarray(srcs), jnp.asarray(T_sr), jnp.asarray(prior), valid,
+                               CAM, 2, radius=3)
+    assert r.depth.shape == depth.shape
+    conf = np.asarray(r.confident)
+    err = np.abs(np.asarray(r.depth) - depth) / depth
+    assert conf.mean() > 0.1, conf.mean()
+    # a block straddling the board's edge takes one factor for both sides: those few pixels
+    # are off by the prior's error there, so the bound is on the share, not on every pixel
+    assert np.median(err[conf]) < 0.02 and (err[conf] < 0.05).mean() > 0.9
+    np.testing.assert_array_equal(np.asarray(r.depth)[~conf], prior[~conf])
+    with pytest.raises(ValueError, match="divisible"):
+        MV.sweep_depth_reduced(jnp.asarray(ref), jnp.asarray(srcs), jnp.asarray(T_sr), jnp.asarray(prior), valid,
+                               CAM, 5)

@@ -106,6 +106,8 @@ mvs_hypotheses: 48
 mvs_range: 3.0
 # Spread of the sweep's corrections, as a fraction of the image width (Gaussian sigma).
 mvs_sigma: 0.06
+# The sweep runs on the images block-averaged by this factor (1 = full resolution).
+mvs_reduce: 1
 # New keyframe when covisibility IoU with the last keyframe is below this (and kf_min_dist holds).
 kf_iou: 0.9
 # ... and translation since the last keyframe exceeds this fraction of its median depth.

@@ -238,6 +238,33 @@ def sweep_depth(ref_rgb: jnp.ndarray, src_rgb: jnp.ndarray, T_src_ref: jnp.ndarr
     return SweepResult(depth.astype(jnp.float32), confident, cbest.astype(jnp.float32), factor.astype(jnp.float32))
 
 
+def sweep_depth_reduced(ref_rgb: jnp.ndarray, src_rgb: jnp.ndarray, T_src_ref: jnp.ndarray, prior: jnp.ndarray,
+                        valid: jnp.ndarray, cam: Camera, f: int, **kw) -> SweepResult:
+    """:func:`sweep_depth` on the images block-averaged by ``f`` (the prior over fully valid
+    blocks), its result brought back to ``cam``'s resolution (each block's factor and
+    confidence to its pixels, the depth as the full-resolution prior times the factor).
+    About ``f^2`` times cheaper; the sweep's depth steps are in factors of the prior, so the
+    lower resolution costs parallax, not depth resolution."""
+    if f == 1:
+        return sweep_depth(ref_rgb, src_rgb, T_src_ref, prior, valid, cam, **kw)
+    H, W = cam.height // f * f, cam.width // f * f
+    if (H, W) != (cam.height, cam.width):
+        raise ValueError(f"image {cam.width}x{cam.height} not divisible by the sweep's reduction {f}")
+
+    def blocks(x, nl: int):  # [*lead (nl dims), H, W, *rest] -> block means
+        y = x.reshape(*x.shape[:nl], H // f, f, W // f, f, *x.shape[nl + 2:])
+        return y.mean(axis=(nl + 1, nl + 3))
+
+    v = blocks(valid.astype(jnp.float32), 0) > 0.999
+    d = blocks(jnp.where(valid, prior, 0.0), 0)
+    small = cam.resized(W // f, H // f)
+    r = sweep_depth(blocks(ref_rgb, 0), blocks(src_rgb, 1), T_src_ref, d, v, small, **kw)
+    up = lambda x: jnp.repeat(jnp.repeat(x, f, 0), f, 1)  # noqa: E731
+    conf = up(r.confident) & valid
+    factor = up(r.factor)
+    return SweepResult(jnp.where(conf, prior * factor, prior), conf, up(r.cost), factor)
+
+
 def sweep_depth_reference(ref_rgb, src_rgb, T_src_ref, prior, valid, cam: Camera, n_hyp: int = 32,
                           s_max: float = 3.0, radius: int = 5, n_best: int = 2) -> tuple[np.ndarray, np.ndarray]:
     """The aggregated cost volume [K, H, W] and the chosen factor before refinement

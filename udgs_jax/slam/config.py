@@ -103,6 +103,7 @@ DOCS: dict[str, str] = {
     "mvs_sources": "Previous keyframes the sweep scores against (kf_depth_mvs); a pixel is kept where two agree.",
     "mvs_hypotheses": "Depth hypotheses of the sweep, evenly spaced in log over [1 / mvs_range, mvs_range] x the prior.",
     "mvs_range": "The sweep's largest factor between the true depth and the prior's.",
+    "mvs_reduce": "The sweep runs on the images block-averaged by this factor (1 = full resolution).",
     "mvs_sigma": "Spread of the sweep's corrections, as a fraction of the image width (Gaussian sigma).",
     # -- keyframes ----------------------------------------------------------------------
     "kf_iou": "New keyframe when covisibility IoU with the last keyframe is below this (and kf_min_dist holds).",
@@ -228,6 +229,7 @@ class SlamConfig:
     mvs_hypotheses: int = 48
     mvs_range: float = 3.0
     mvs_sigma: float = 0.06
+    mvs_reduce: int = 1
 
     kf_iou: float = 0.9
     kf_min_dist: float = 0.05
@@ -295,8 +297,9 @@ class SlamConfig:
             raise ValueError("align_gain must be in (0, 1], align_max_step and align_anchor_kfs >= 0")
         if not (self.geo_kernel_scale > 0 and self.prior_conf_tau > 0 and self.kf_fuse_gate > 0 and self.kf_fuse_weight >= 0):
             raise ValueError("geo_kernel_scale, prior_conf_tau, kf_fuse_gate must be > 0 and kf_fuse_weight >= 0")
-        if self.mvs_sources < 2 or self.mvs_hypotheses < 5 or not self.mvs_range > 1 or not self.mvs_sigma > 0:
-            raise ValueError("mvs_sources must be >= 2, mvs_hypotheses >= 5, mvs_range > 1 and mvs_sigma > 0")
+        if self.mvs_sources < 2 or self.mvs_hypotheses < 5 or not self.mvs_range > 1 or not self.mvs_sigma > 0 \
+                or self.mvs_reduce < 1:
+            raise ValueError("mvs_sources must be >= 2, mvs_hypotheses >= 5, mvs_range > 1, mvs_sigma > 0, mvs_reduce >= 1")
         if self.align_unanchored not in ("map", "hold"):
             raise ValueError(f"align_unanchored must be map or hold, got {self.align_unanchored!r}")
         if self.iqr_mode not in ("local", "global"):

@@ -85,8 +85,8 @@ def sweep_sources(state: SlamState, ref_rgb: jnp.ndarray, prior: jnp.ndarray, va
     kfs = state.kfs
     src_rgb = kfs.rgb[idx].astype(jnp.float32) / 255.0
     T_src_ref = kfs.poses[idx] @ jnp.linalg.inv(jnp.asarray(T_cw, jnp.float32))[None]
-    sw = MV.sweep_depth(ref_rgb, src_rgb, T_src_ref, prior, valid, cam, n_hyp=cfg.mvs_hypotheses,
-                        s_max=cfg.mvs_range, src_ok=jnp.asarray(ok))
+    sw = MV.sweep_depth_reduced(ref_rgb, src_rgb, T_src_ref, prior, valid, cam, cfg.mvs_reduce,
+                                n_hyp=cfg.mvs_hypotheses, s_max=cfg.mvs_range, src_ok=jnp.asarray(ok))
     out, corr = MV.corrected_prior(prior, valid, sw, sigma=cfg.mvs_sigma * cam.width)
     v = np.asarray(valid)
     nv = max(int(v.sum()), 1)
