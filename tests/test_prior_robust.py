@@ -200,3 +200,24 @@ def test_anchor_scale_measured_where_the_anchor_is_visible(visible):
                    jnp.ones((cam.height, cam.width), bool), jnp.ones((cam.height, cam.width), bool))
     _, info = track_step(init_state(cam, cfg).replace(gmap=g), fd, cam, cfg)
     assert float(info.depth_scale) == pytest.approx(1.0 if visible else 2.0, rel=0.03)
+
+
+@pytest.mark.parametrize("mode", ["map", "hold"])
+def test_unanchored_scale_follows_the_map_or_holds(mode):
+    """No anchor keyframe's Gaussian in view (the map is a later keyframe's wall at 3 m) and a
+    prior that reads half the map's depth: measured against the whole map the scale becomes
+    2; held (``align_unanchored='hold'``) it stays at the running value, 1."""
+    from udgs_jax import gaussians as G
+    from udgs_jax.geometry import Camera
+    from udgs_jax.slam.state import FrameData, init_state
+    from udgs_jax.slam.tracking import track_step
+
+    cam = Camera(70.0, 70.0, 39.5, 29.5, 80, 60)
+    g, _, _ = G.insert(G.empty_map(16384), _plane_gaussians(3.0, -0.05, 1.05, cam), 7, 30)
+    cfg = SlamConfig(progress=False, depth_filter=False, track_method="adam", track_iters=0, const_velocity=False,
+                     align_depth="scale", align_anchor_kfs=3, align_gain=1.0, align_max_step=0.0,
+                     align_unanchored=mode)
+    fd = FrameData(jnp.full((cam.height, cam.width, 3), 0.5), jnp.full((cam.height, cam.width), 1.5, jnp.float32),
+                   jnp.ones((cam.height, cam.width), bool), jnp.ones((cam.height, cam.width), bool))
+    _, info = track_step(init_state(cam, cfg).replace(gmap=g), fd, cam, cfg)
+    assert float(info.depth_scale) == pytest.approx(2.0 if mode == "map" else 1.0, rel=0.03)

@@ -1,11 +1,14 @@
 """What a new keyframe does to the session (host-side map edits around the jitted steps).
 
-In order, each in one function: the keyframe goes into its buffer slot (the buffer
-doubles when full), densification where mapping's view-space gradients say the map is
-under-reconstructed, seeding where the map does not explain the frame (the map doubles
-when full, nothing is dropped), pruning, and the local window update. Each edit that
-rewrites Gaussian slots resets their optimiser moments; a capacity change grows the
-optimiser state with it (one re-jit).
+In order, each in one function: with ``kf_depth_mvs`` the keyframe's depth is first
+corrected by a multi-view sweep against the previous keyframes (:func:`multiview_depth`);
+the keyframe goes into its buffer slot (the buffer doubles when full), densification where
+mapping's view-space gradients say the map is under-reconstructed, seeding where the map
+does not explain the frame (the map doubles when full, nothing is dropped), pruning, and
+the local window update; with ``kf_depth_mvs`` the keyframe two before it is then swept
+again against the two that follow it (:func:`resweep_keyframe`). Each edit that rewrites
+Gaussian slots resets their optimiser moments; a capacity change grows the optimiser
+state with it (one re-jit).
 """
 from __future__ import annotations
 

@@ -13,9 +13,9 @@ frame and loaded in a fresh process (:mod:`udgs_jax.slam.checkpoint`) continues 
 as the uninterrupted run would, and ``step`` never changes the session it is given.
 
 Per frame: one ``track_step`` call (the whole pose optimisation), the tracking check,
-the keyframe rule on the Gaussians the frame saw, and at a keyframe the host-side map
-edits (:func:`udgs_jax.slam.new_keyframe.add_keyframe`) followed by one ``map_step``
-call. The host waits on the device once after tracking (the keyframe rule needs the pose
+the keyframe rule on the Gaussians the frame saw, and at a keyframe (its depth swept
+against the previous keyframes with ``kf_depth_mvs``) the host-side map edits
+(:func:`udgs_jax.slam.new_keyframe.add_keyframe`) followed by one ``map_step`` call. The host waits on the device once after tracking (the keyframe rule needs the pose
 and visibility) and once at the end of the frame; never inside the optimisation loops.
 """
 from __future__ import annotations
