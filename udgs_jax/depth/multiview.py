@@ -157,11 +157,18 @@ def _volume(ref_rgb, src_rgb, T_src_ref, prior, valid, cam: Camera, n_hyp, s_max
 
     costs = jax.lax.map(cost_at, factors)  # [K, N, H, W]
     nb = min(n_best, N)
-    # the best nb sources per hypothesis; +inf (no usable source) stays out of the mean
-    best = -jax.lax.top_k(-jnp.moveaxis(costs, 1, -1), nb)[0]  # [K, H, W, nb]
-    fin = jnp.isfinite(best)
-    agg = jnp.sum(jnp.where(fin, best, 0.0), -1) / jnp.maximum(jnp.sum(fin, -1), 1)
-    agg = jnp.where(jnp.any(fin, -1), agg, jnp.inf)  # [K, H, W]
+    # the mean of the best nb sources per hypothesis, taken by repeated minima (N is a few:
+    # cheaper than a sort); +inf (no usable source) stays out of the mean
+    rest = costs
+    total = jnp.zeros(costs.shape[:1] + costs.shape[2:], costs.dtype)
+    count = jnp.zeros_like(total)
+    for _ in range(nb):
+        k = jnp.argmin(rest, 1)
+        m = jnp.take_along_axis(rest, k[:, None], 1)[:, 0]
+        fin = jnp.isfinite(m)
+        total, count = total + jnp.where(fin, m, 0.0), count + fin
+        rest = jnp.where(jnp.arange(N)[None, :, None, None] == k[:, None], jnp.inf, rest)
+    agg = jnp.where(count > 0, total / jnp.maximum(count, 1), jnp.inf)  # [K, H, W]
 
     return agg, costs, factors, log_s, project, R, d0
 
