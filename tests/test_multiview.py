@@ -187,3 +187,24 @@ def test_reduced_sweep_recovers_the_depth_at_full_resolution(scene):
     with pytest.raises(ValueError, match="divisible"):
         MV.sweep_depth_reduced(jnp.asarray(ref), jnp.asarray(srcs), jnp.asarray(T_sr), jnp.asarray(prior), valid,
                                CAM, 5)
+
+
+def test_multiview_check_on_real_frames(shared_dir, capsys):
+    """experiments.multiview_check on one fr1_xyz frame: the sweep with ground-truth poses is
+    sure of part of the frame, right there, and shrinks the simulated shape error."""
+    from experiments.multiview_check import main
+
+    data = shared_dir / "data" / "tum"
+    if not (data / "rgbd_dataset_freiburg1_xyz").is_dir():
+        pytest.skip("fr1_xyz not in the shared data")
+    assert main(["--seq", "fr1_xyz", "--data", str(data), "--frames", "24", "--gap", "4"]) == 0
+    rows = [line.split("|")[1:-1] for line in capsys.readouterr().out.splitlines()
+            if line.startswith("| 24 |")]
+    assert len(rows) == 2
+    sim = [c.strip() for c in rows[0]]
+    assert "simulated" in sim[1]
+    confident, median_err, within, rel_prior, rel_fixed = map(float, sim[2:])
+    # measured: 0.104, 0.040, 0.768 (fr1_xyz: the undistorted, rolling-shutter camera matches
+    # less well than fr3_teddy's, multiview.md)
+    assert confident > 0.05 and median_err < 0.06 and within > 0.6
+    assert rel_fixed < 0.8 * rel_prior
