@@ -132,9 +132,8 @@ def _volume(ref_rgb, src_rgb, T_src_ref, prior, valid, cam: Camera, n_hyp, s_max
     R = grey(ref_rgb)
     S = grey(src_rgb)
     eps = ((2 * radius + 1) ** 2 * VAR_FLOOR) ** 2
-    u = jnp.arange(W, dtype=jnp.float32)[None, :]
-    v = jnp.arange(H, dtype=jnp.float32)[:, None]
-    rays = jnp.stack([(u - cam.cx) / cam.fx + 0 * v, (v - cam.cy) / cam.fy + 0 * u, jnp.ones((H, W))], -1)  # [H, W, 3]
+    v, u = jnp.meshgrid(jnp.arange(H, dtype=jnp.float32), jnp.arange(W, dtype=jnp.float32), indexing="ij")
+    rays = jnp.stack([(u - cam.cx) / cam.fx, (v - cam.cy) / cam.fy, jnp.ones((H, W))], -1)  # [H, W, 3]
     d0 = jnp.where(valid, prior, 1.0)
     Rt, t = T_src_ref[:, :3, :3], T_src_ref[:, :3, 3]
     base = jnp.einsum("nij,hwj->nhwi", Rt, rays)  # [N, H, W, 3]: R ray
@@ -276,7 +275,7 @@ def sweep_depth_reference(ref_rgb, src_rgb, T_src_ref, prior, valid, cam: Camera
                           s_max: float = 3.0, radius: int = 5, n_best: int = 2) -> tuple[np.ndarray, np.ndarray]:
     """The aggregated cost volume [K, H, W] and the chosen factor before refinement
     [H, W] computed pixel by pixel in float64 (window loops, explicit bilinear sampling):
-    what :func:`sweep_depth`'s integral images and vectorised warps must reproduce."""
+    what :func:`sweep_depth`'s windowed sums and vectorised warps must reproduce."""
     ref = np.asarray(grey(np.asarray(ref_rgb, np.float64)))
     src = np.asarray(grey(np.asarray(src_rgb, np.float64)))
     T = np.asarray(T_src_ref, np.float64)
