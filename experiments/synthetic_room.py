@@ -2,7 +2,7 @@
 
     python -m experiments.synthetic_room OUT_DIR [--frames 100] [--seed 0]
         [--motion-blur F] [--rolling-shutter R] [--view-dependence K] [--exposure-drift A]
-        [--kinect-depth] [--name NAME]
+        [--kinect-depth] [--depth-rolling-shutter] [--name NAME]
     python -m experiments.tum --seq OUT_DIR/rgbd_dataset_freiburg3_synthroom --max-frames 100
 
 A room of Gaussians (a closed box: textured back wall 3 m away, side walls, floor, a box, and a 'bear': an ellipsoid
@@ -27,7 +27,8 @@ over an exposure of ``F`` frame intervals centred on the timestamp; ``--rolling-
 reads the rows out over ``R`` frame intervals (the top row earliest; the timestamp is the
 middle row's). Poses between frames are interpolated from the neighbouring ground truth
 (rotation along the geodesic, translation linearly); the depth stays exact at the
-timestamp's pose, and groundtruth.txt holds the timestamps' poses. ``--view-dependence K``
+timestamp's pose (``--depth-rolling-shutter``: read out row by row with the colour, as a
+rolling-shutter depth camera's), and groundtruth.txt holds the timestamps' poses. ``--view-dependence K``
 gives every Gaussian a colour that changes with the direction it is seen from (a gloss
 lobe: ``c (1 + K cos(angle to its own random axis))``, what a map without spherical
 harmonics cannot hold); ``--exposure-drift A`` scales each frame's colour by a slow gain
@@ -144,7 +145,7 @@ def view_colors(sc: dict, axes: np.ndarray, T_wc: np.ndarray, k: float) -> np.nd
 
 def write(out: Path, frames: int, seed: int = 0, motion_blur: float = 0.0, rolling_shutter: float = 0.0,
           name: str = NAME, view_dependence: float = 0.0, exposure_drift: float = 0.0,
-          kinect_depth: bool = False) -> Path:
+          kinect_depth: bool = False, depth_rolling_shutter: bool = False) -> Path:
     import jax.numpy as jnp
 
     from udgs_jax.data.trajectory import rotmat_to_quat_xyzw_np
@@ -173,17 +174,21 @@ def write(out: Path, frames: int, seed: int = 0, motion_blur: float = 0.0, rolli
         o = view(T_wc)
         a = np.asarray(o.alpha)
         depth = np.where(a > 0.5, np.asarray(o.depth) / np.maximum(a, 1e-6), 0.0)
-        if kinect_depth:
-            depth = kinect(depth, np.random.default_rng(seed * 100003 + k))
         color = np.asarray(o.color, np.float64)
         if n_blur > 1 or n_rows > 1:
             color = np.zeros_like(color)
             for b in range(n_rows):
                 r0, r1 = b * H // n_rows, (b + 1) * H // n_rows
                 t_row = rolling_shutter * ((b + 0.5) / n_rows - 0.5)
+                if depth_rolling_shutter and n_rows > 1:
+                    ob = view(pose_at(Ts, k, t_row))
+                    ab = np.asarray(ob.alpha)[r0:r1]
+                    depth[r0:r1] = np.where(ab > 0.5, np.asarray(ob.depth)[r0:r1] / np.maximum(ab, 1e-6), 0.0)
                 for e in range(n_blur):
                     t_exp = motion_blur * ((e + 0.5) / n_blur - 0.5) if n_blur > 1 else 0.0
                     color[r0:r1] += np.asarray(view(pose_at(Ts, k, t_row + t_exp)).color)[r0:r1] / n_blur
+        if kinect_depth:
+            depth = kinect(depth, np.random.default_rng(seed * 100003 + k))
         if exposure_drift:
             color = color * (1.0 + exposure_drift * np.sin(2 * np.pi * (t - ts[0]) / 4.0))
         rgb = (np.clip(color, 0, 1) * 255).round().astype(np.uint8)
@@ -217,12 +222,14 @@ def main(argv=None) -> int:
                    help="per-frame colour gain 1 + A sin(2 pi t / 4 s) (0 = fixed exposure)")
     p.add_argument("--kinect-depth", action="store_true",
                    help="structured-light depth: disparity noise and 1/8 px quantisation (else exact)")
+    p.add_argument("--depth-rolling-shutter", action="store_true",
+                   help="the depth rows read out with the colour's rolling shutter (else at the timestamp's pose)")
     p.add_argument("--name", default=NAME, help="the sequence folder's name")
     a = p.parse_args(argv)
     if not (0 <= a.motion_blur <= 1 and 0 <= a.rolling_shutter <= 1):
         p.error("--motion-blur and --rolling-shutter must be in [0, 1] frame intervals")
     print(write(Path(a.out), a.frames, a.seed, a.motion_blur, a.rolling_shutter, a.name, a.view_dependence,
-                a.exposure_drift, a.kinect_depth))
+                a.exposure_drift, a.kinect_depth, a.depth_rolling_shutter))
     return 0
 
 

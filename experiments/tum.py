@@ -138,7 +138,7 @@ def render_metrics(result, seq, out: Path, every: int = 5, max_png: int = 8, wor
     n_png = 0
     for i, kind in jobs:
         fr = seq[i]
-        o = result.render(result.poses_c2w[i])
+        o = result.render_frame(i)
         img = np.clip(np.asarray(o.color), 0, 1)
         ref = fr.rgb.astype(np.float32) / 255.0
         e = {"frame": i, "timestamp": float(result.timestamps[i]), "kind": kind,
@@ -150,7 +150,7 @@ def render_metrics(result, seq, out: Path, every: int = 5, max_png: int = 8, wor
             n_png += 1
     nonkf = sorted((e for e in per_frame if e["kind"] == "frame"), key=lambda e: e["psnr"])
     for rank, e in enumerate(nonkf[:worst]):
-        _save_row(out / f"worst_{rank + 1}_{e['frame']:04d}.png", seq[e["frame"]].rgb, result.render(result.poses_c2w[e["frame"]]))
+        _save_row(out / f"worst_{rank + 1}_{e['frame']:04d}.png", seq[e["frame"]].rgb, result.render_frame(e["frame"]))
     m: dict = {}
     for suffix, kind in (("", "frame"), ("_kf", "keyframe")):
         es = [e for e in per_frame if e["kind"] == kind]

@@ -113,3 +113,38 @@ def test_camera_settings_respects_set():
     assert camera_settings(cfg, Seq, {"track_rolling_shutter": 0.0}).track_rolling_shutter == 0.0
     assert camera_settings(cfg.replace(track_rolling_shutter=0.5), Seq, {}).track_rolling_shutter == 0.5
     assert camera_settings(cfg.replace(track_method="adam"), Seq, {}).track_rolling_shutter == 0.0
+
+
+@pytest.mark.parametrize("mag", [0.02, 0.01])
+def test_render_rs_twist_matches_exact_rows(x64, mag):
+    """Each Gaussian projected at its own row's pose (``render(..., rs_twist=)``, what
+    mapping renders keyframes with under ``map_rolling_shutter``) against the exact image."""
+    scene = [jnp.asarray(a) for a in random_scene(3, n=60)]
+    T = jnp.asarray(pose(3))
+    xi = np.random.default_rng(5).normal(size=6)
+    xi = mag * xi / np.linalg.norm(xi)
+    one = render(*scene, CAM, T)
+    rs = render(*scene, CAM, T, rs_twist=jnp.asarray(READOUT * xi))
+    exact = exact_rs(scene, T, xi)
+    for im0, im1, ex in zip((one.color, one.depth, one.alpha), (rs.color, rs.depth, rs.alpha), exact):
+        err0 = np.abs(np.asarray(im0) - ex).mean()
+        err1 = np.abs(np.asarray(im1) - ex).mean()
+        assert err0 > 1e-4
+        assert err1 < 0.1 * err0, (err1, err0)
+
+
+def test_render_rs_twist_zero_is_global_and_gradients_flow(x64):
+    scene = [jnp.asarray(a) for a in random_scene(4, n=40)]
+    T = jnp.asarray(pose(4))
+    a, b = render(*scene, CAM, T), render(*scene, CAM, T, rs_twist=jnp.zeros(6))
+    np.testing.assert_allclose(np.asarray(b.color), np.asarray(a.color), atol=1e-12)
+    tw = jnp.asarray(np.random.default_rng(2).normal(size=6) * 0.01)
+
+    def loss(means, tw):
+        return jnp.sum(render(means, *scene[1:], CAM, T, rs_twist=tw).color ** 2)
+
+    g_means, g_tw = jax.grad(loss, argnums=(0, 1))(scene[0], tw)
+    e = np.random.default_rng(3).normal(size=(6,)) * 1e-6
+    fd = (loss(scene[0], tw + e) - loss(scene[0], tw - e)) / 2
+    np.testing.assert_allclose(float(jnp.dot(g_tw, jnp.asarray(e))), float(fd), rtol=1e-4)
+    assert np.all(np.isfinite(np.asarray(g_means)))

@@ -113,6 +113,7 @@ def seed_gaussians(
     opacity: float = 0.95,
     fill_holes: bool = True,
     edges_to_pixels: bool = True,
+    rs_twist: Optional[np.ndarray] = None,
 ) -> dict:
     """New Gaussians for the pixels of a keyframe that ``need`` them, on a quadtree of cells.
 
@@ -130,6 +131,9 @@ def seed_gaussians(
         fill_holes: seed invalid-depth pixels too, at depths from :func:`fill_depth_holes`.
         edges_to_pixels: cells across a depth edge keep splitting below ``cell_min``, down to
             single pixels.
+        rs_twist: [6] a rolling-shutter camera's motion over its readout (as ``render``'s):
+            each point is placed from its row's pose (to first order), so the map that
+            ``render(..., rs_twist=)`` draws reproduces the keyframe; None: a global shutter.
     Returns:
         numpy arrays ``means [M, 3], log_scales [M, 3], quats [M, 4], colors [M, 3],
         opacity_logits [M]`` (float32) and ``filled [M]`` bool (seeded at a filled depth).
@@ -192,6 +196,11 @@ def seed_gaussians(
     size = np.concatenate(out["size"])
     m = len(z)
     xc = np.stack([(u - cam.cx) / cam.fx * z, (v - cam.cy) / cam.fy * z, z], -1)
+    if rs_twist is not None:
+        # seen at Exp(kappa tw) T, the point is Exp(-kappa tw) x in the middle row's frame
+        tw = np.asarray(rs_twist, np.float64)
+        kappa = np.clip((v + 0.5) / cam.height - 0.5, -0.5, 0.5)[:, None]
+        xc = xc - kappa * (tw[:3] + np.cross(tw[3:], xc))
     T_cw = np.asarray(T_cw, np.float64)
     xw = (xc - T_cw[:3, 3]) @ T_cw[:3, :3]  # R^T (x - t)
     f = 0.5 * (cam.fx + cam.fy)

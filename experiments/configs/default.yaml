@@ -60,8 +60,10 @@ track_gn_rtol: 0.001
 track_gn_fine_iters: 0
 # 'gn' estimates the affine exposure (a, b) with the pose (8x8 system), else keeps the previous frame's (6x6). Off as Adam's track_lr_exposure 0: solved per frame, it drifts with the map colours along their shared gauge (measured on fr1_xyz: (a, b) -> (-0.06, -0.06) in 30 frames, rendered PSNR -4 dB).
 track_gn_exposure: false
-# Rolling-shutter readout of the RGB camera as a fraction of the frame interval (top row first; negative: bottom row first; 0 = global shutter). 'gn' then models row v as seen at the pose moved by kappa(v) = R (v / H - 1/2) of the frame-to-frame motion, to first order through the pose Jacobian it already has; the pose is the middle row's. Tracking only (Adam ignores it): mapping renders each keyframe at one pose.
+# Rolling-shutter readout of the RGB camera as a fraction of the frame interval (top row first; negative: bottom row first; 0 = global shutter). 'gn' then models row v as seen at the pose moved by kappa(v) = R (v / H - 1/2) of the frame-to-frame motion, to first order through the pose Jacobian it already has; the pose is the middle row's. 'gn' only (Adam ignores it); mapping too with map_rolling_shutter.
 track_rolling_shutter: 0.0
+# Mapping (and the keyframe's insertion, the evaluation renders) models the same readout (track_rolling_shutter): each keyframe is rendered with every Gaussian at the pose of the row it falls on, moved along the keyframe's frame-to-frame motion (render's rs_twist), so the map is fitted undistorted; off: each keyframe at one pose, and the map carries the keyframes' shutter distortion.
+map_rolling_shutter: false
 # Initial Levenberg-Marquardt damping mu of (H + mu diag H) delta = -g (adapted per step).
 track_lm_damping: 0.001
 # 'gn' Huber threshold in robust standard deviations (1.4826 x median |r|, re-estimated at each linearisation, per colour / depth term; the first linearisations start at 4 and shrink to it): least squares inside, L1 (the tracking loss) beyond.

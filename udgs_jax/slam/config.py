@@ -67,7 +67,11 @@ DOCS: dict[str, str] = {
     "track_rolling_shutter": "Rolling-shutter readout of the RGB camera as a fraction of the frame interval (top row "
     "first; negative: bottom row first; 0 = global shutter). 'gn' then models row v as seen at the pose moved by "
     "kappa(v) = R (v / H - 1/2) of the frame-to-frame motion, to first order through the pose Jacobian it already has; "
-    "the pose is the middle row's. Tracking only (Adam ignores it): mapping renders each keyframe at one pose.",
+    "the pose is the middle row's. 'gn' only (Adam ignores it); mapping too with map_rolling_shutter.",
+    "map_rolling_shutter": "Mapping (and the keyframe's insertion, the evaluation renders) models the same readout "
+    "(track_rolling_shutter): each keyframe is rendered with every Gaussian at the pose of the row it falls on, moved "
+    "along the keyframe's frame-to-frame motion (render's rs_twist), so the map is fitted undistorted; off: each "
+    "keyframe at one pose, and the map carries the keyframes' shutter distortion.",
     "track_lm_damping": "Initial Levenberg-Marquardt damping mu of (H + mu diag H) delta = -g (adapted per step).",
     "track_huber": "'gn' Huber threshold in robust standard deviations (1.4826 x median |r|, re-estimated at each "
     "linearisation, per colour / depth term; the first linearisations start at 4 and shrink to it): least squares "
@@ -207,6 +211,7 @@ class SlamConfig:
     track_gn_fine_iters: int = 0
     track_gn_exposure: bool = False
     track_rolling_shutter: float = 0.0
+    map_rolling_shutter: bool = False
     track_lm_damping: float = 1e-3
     track_huber: float = 0.5
     track_scale: float = 0.5

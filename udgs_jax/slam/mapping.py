@@ -26,6 +26,14 @@ from udgs_jax.slam.state import SlamState, gauss_optimizer, kf_optimizer, kf_par
 from udgs_jax.splatting import render
 
 
+def shutter_twist(kfs, k, cfg: SlamConfig):
+    """``render``'s ``rs_twist`` for keyframe ``k`` ([6]: the readout times its motion), or
+    None for a global-shutter map (``map_rolling_shutter`` off or no readout)."""
+    if not cfg.map_rolling_shutter or cfg.track_rolling_shutter == 0:
+        return None
+    return cfg.track_rolling_shutter * kfs.motion[k]
+
+
 def window_sets(state: SlamState, key, n_random_past: int):
     """``(views [W + R] int32 (-1 empty), pose_mask [K] bool)`` for one mapping call."""
     kfs = state.kfs
@@ -87,9 +95,10 @@ def fuse_previous_keyframe(state: SlamState, cam: Camera, cfg: SlamConfig) -> Sl
 
     def fuse(kfs):
         gs = activate(state.gmap)
-        out_all = render(*gs, cam, kfs.poses[jj])
+        tw = shutter_twist(kfs, jj, cfg)
+        out_all = render(*gs, cam, kfs.poses[jj], rs_twist=tw)
         other = state.gmap.active & (state.gmap.kf_id != jj)
-        out_other = render(*gs[:4], jnp.where(other, gs[4], jnp.nan), cam, kfs.poses[jj])
+        out_other = render(*gs[:4], jnp.where(other, gs[4], jnp.nan), cam, kfs.poses[jj], rs_twist=tw)
         d, _ = fused_depth(out_all, out_other, kfs.depth[jj], kfs.depth_valid[jj], cfg.kf_fuse_weight, cfg.kf_fuse_gate)
         return kfs.replace(depth=kfs.depth.at[jj].set(d), fused=kfs.fused.at[jj].set(True))
 
@@ -142,7 +151,7 @@ def _iterate(state, n_iters, cam, cfg, key, k_it, views, pose_mask, in_win, forc
             k = picks[v]
             tau = jnp.concatenate([kp["rho"][k], kp["theta"][k]])
             T = se3_exp(tau) @ kfs.poses[k]
-            out = render(*gm, cam, T, means2d_offset=offsets[v])
+            out = render(*gm, cam, T, means2d_offset=offsets[v], rs_twist=shutter_twist(kfs, k, cfg))
             rgb = kfs.rgb[k].astype(jnp.float32) / 255.0
             total = total + mapping_loss(out, rgb, kfs.depth[k], kfs.depth_valid[k], kfs.rgb_valid[k],
                                          kp["exposure"][k], cfg.lambda_color, cfg.map_alpha_depth,

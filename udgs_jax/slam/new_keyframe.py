@@ -22,11 +22,12 @@ import numpy as np
 from udgs_jax import gaussians as G
 from udgs_jax.depth import multiview as MV
 from udgs_jax.densify import densify
-from udgs_jax.geometry import Camera
+from udgs_jax.geometry import Camera, se3_log
 from udgs_jax.seeding import seed_gaussians
 from udgs_jax.slam import keyframes as KF
 from udgs_jax.slam.config import SlamConfig
 from udgs_jax.slam.host import HostState
+from udgs_jax.slam.mapping import shutter_twist
 from udgs_jax.slam.state import (
     FrameData, SlamState, empty_keyframes, gauss_optimizer, grow_opt_state, kf_optimizer, kf_params,
 )
@@ -143,6 +144,7 @@ def store_keyframe(state: SlamState, slot: int, fd: FrameData, depth: jnp.ndarra
         exposure=kfs.exposure.at[slot].set(state.exposure),
         used=kfs.used.at[slot].set(True),
         frame_index=kfs.frame_index.at[slot].set(frame_idx),
+        motion=kfs.motion.at[slot].set(se3_log(state.velocity)),
     )
     return state.replace(kfs=kfs, latest_kf=jnp.asarray(slot, jnp.int32)), grown
 
@@ -188,6 +190,12 @@ def densify_at_keyframe(state: SlamState, T_cw: np.ndarray, frame_idx: int, slot
     return _edited(state, gmap, dinfo.slots, grown, cfg), dinfo.cloned + dinfo.split, int(grown)
 
 
+def keyframe_twist(state: SlamState, slot: int, cfg: SlamConfig) -> Optional[np.ndarray]:
+    """The stored keyframe's rolling-shutter twist (``mapping.shutter_twist``) on the host."""
+    tw = shutter_twist(state.kfs, slot, cfg)
+    return None if tw is None else np.asarray(tw, np.float64)
+
+
 def seed(state: SlamState, fd: FrameData, depth: jnp.ndarray, need: Optional[np.ndarray], T_cw: np.ndarray,
          frame_idx: int, slot: int, cam: Camera, cfg: SlamConfig) -> tuple[SlamState, np.ndarray, int]:
     """New Gaussians from the keyframe where ``need`` says the map does not explain it;
@@ -196,7 +204,7 @@ def seed(state: SlamState, fd: FrameData, depth: jnp.ndarray, need: Optional[np.
         np.asarray(fd.rgb), np.asarray(depth), np.asarray(fd.depth_valid), cam, T_cw, need=need,
         rgb_valid=np.asarray(fd.rgb_valid), cell_max=cfg.insert_cell_max, cell_min=cfg.insert_cell_min,
         color_tol=cfg.insert_color_tol, depth_tol=cfg.insert_depth_tol, scale_mult=cfg.init_scale_mult,
-        opacity=cfg.init_opacity, fill_holes=cfg.insert_fill_holes,
+        opacity=cfg.init_opacity, fill_holes=cfg.insert_fill_holes, rs_twist=keyframe_twist(state, slot, cfg),
     )
     gmap, slots, grown = G.insert(state.gmap, new, slot, frame_idx, growth=cfg.capacity_growth)
     return _edited(state, gmap, slots, grown, cfg), slots, int(grown)

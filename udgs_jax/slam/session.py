@@ -31,13 +31,13 @@ import numpy as np
 
 from udgs_jax import gaussians as G
 from udgs_jax.data.tum import Frame
-from udgs_jax.geometry import Camera, interpolate_pose_np
+from udgs_jax.geometry import Camera, interpolate_pose_np, se3_log
 from udgs_jax.seeding import insertion_mask
 from udgs_jax.slam import keyframes as KF
 from udgs_jax.slam.config import SlamConfig
 from udgs_jax.slam.host import LOST, OK, RELOCALISED, HostState
 from udgs_jax.slam.inputs import SlamError, check_frame, frame_name, prepare_frame
-from udgs_jax.slam.mapping import map_step, refine_step
+from udgs_jax.slam.mapping import map_step, refine_step, shutter_twist
 from udgs_jax.slam.new_keyframe import add_keyframe, multiview_depth, resweep_keyframe
 from udgs_jax.slam.relocalise import relocalise, tracked_agreement
 from udgs_jax.slam.state import FrameData, SlamState, init_state
@@ -96,6 +96,7 @@ class SlamResult:
     stats: dict
     frame_info: list
     tracking: list = dataclasses.field(default_factory=list)
+    config: Optional[SlamConfig] = None
 
     @property
     def kf_poses_c2w(self) -> np.ndarray:
@@ -106,9 +107,29 @@ class SlamResult:
         """bool [N]: frames that have a pose (tracking not lost)."""
         return np.all(np.isfinite(self.poses_c2w.reshape(len(self.poses_c2w), -1)), axis=1)
 
-    def render(self, pose_c2w: np.ndarray):
-        """Render the final map at a camera-to-world pose (returns a RenderOutput)."""
-        return render_view(self.gmap, jnp.asarray(np.linalg.inv(pose_c2w), jnp.float32), self.camera)
+    def render(self, pose_c2w: np.ndarray, rs_twist: Optional[np.ndarray] = None):
+        """Render the final map at a camera-to-world pose (returns a RenderOutput);
+        ``rs_twist``: a rolling-shutter frame's motion over the readout (``render``'s)."""
+        tw = None if rs_twist is None else jnp.asarray(rs_twist, jnp.float32)
+        return render_view(self.gmap, jnp.asarray(np.linalg.inv(pose_c2w), jnp.float32), self.camera, tw)
+
+    def frame_twist(self, i: int) -> Optional[np.ndarray]:
+        """The rolling-shutter twist of frame ``i`` as the map models it (None: the map is
+        global-shutter, ``map_rolling_shutter`` off): a keyframe's stored one, else the
+        readout times ``log(T_i T_{i-1}^-1)`` of the final poses (0 where one is missing)."""
+        cfg = self.config
+        if cfg is None or not cfg.map_rolling_shutter or cfg.track_rolling_shutter == 0:
+            return None
+        if i in self.kf_frames:
+            return np.asarray(shutter_twist(self.state.kfs, self.kf_frames.index(i), cfg), np.float64)
+        if i == 0 or not (self.posed[i] and self.posed[i - 1]):
+            return np.zeros(6)
+        rel = inv_pose(self.poses_c2w[i]) @ self.poses_c2w[i - 1]
+        return cfg.track_rolling_shutter * np.asarray(se3_log(jnp.asarray(rel, jnp.float32)), np.float64)
+
+    def render_frame(self, i: int):
+        """The final map rendered as frame ``i`` was seen: at its pose, with its shutter."""
+        return self.render(self.poses_c2w[i], self.frame_twist(i))
 
 
 def start(camera: Camera, config: Optional[SlamConfig] = None) -> Session:
@@ -368,4 +389,4 @@ def finish(ss: Session) -> SlamResult:
         **{f"frames_{k}": v for k, v in counts.items()},
     }
     return SlamResult(np.asarray(host.timestamps), poses, tracked, list(host.kf_frames), state.gmap, cam, state,
-                      list(host.diverged), stats, list(host.frame_info), list(host.tracking))
+                      list(host.diverged), stats, list(host.frame_info), list(host.tracking), cfg)

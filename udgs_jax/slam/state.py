@@ -36,7 +36,9 @@ class FrameData:
 class Keyframes:
     """The keyframe buffer (K = capacity). ``poses`` are world-to-camera ``T_cw``; ``rgb`` is
     uint8 to halve the memory; ``used`` marks filled slots; ``fused`` marks keyframes whose
-    depth target has been replaced by the prior fused with the map (``kf_depth_fuse``)."""
+    depth target has been replaced by the prior fused with the map (``kf_depth_fuse``);
+    ``motion`` is the tangent ``log(T_k T_{k-1}^-1)`` of the frame-to-frame motion into each
+    keyframe as tracked, what a rolling-shutter model moves its rows along."""
 
     poses: jnp.ndarray  # [K, 4, 4]
     rgb: jnp.ndarray  # [K, H, W, 3] uint8
@@ -47,6 +49,7 @@ class Keyframes:
     used: jnp.ndarray  # [K] bool
     frame_index: jnp.ndarray  # [K] int32
     fused: jnp.ndarray  # [K] bool
+    motion: jnp.ndarray  # [K, 6] [rho, theta]
 
     @property
     def capacity(self) -> int:
@@ -118,6 +121,7 @@ def empty_keyframes(capacity: int, cam: Camera) -> Keyframes:
         used=jnp.zeros((K,), bool),
         frame_index=jnp.full((K,), -1, jnp.int32),
         fused=jnp.zeros((K,), bool),
+        motion=jnp.zeros((K, 6), jnp.float32),
     )
 
 

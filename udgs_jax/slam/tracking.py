@@ -189,7 +189,7 @@ def orthonormalize(T: jnp.ndarray) -> jnp.ndarray:
 N_GN_PARAMS = 8  # pose tangent (6) + affine exposure (2)
 
 
-def linearize_pose(gs, cam: Camera, T: jnp.ndarray, low_pass: float = LOW_PASS):
+def linearize_pose(gs, cam: Camera, T: jnp.ndarray, low_pass: float = LOW_PASS, rs_twist=None):
     """The render at ``T`` and its derivatives w.r.t. the left pose tangent at 0.
 
     ``gs``: ``(means, scales, quats, colors, opacities)`` as ``render`` takes them.
@@ -198,13 +198,14 @@ def linearize_pose(gs, cam: Camera, T: jnp.ndarray, low_pass: float = LOW_PASS):
     at ``tau = 0`` along the six unit tangents, composed here as ``render`` composes its two
     stages: the projection's tangents written out (``project_pose_tangents``, about 4x
     cheaper than autodiff through ``project`` on the CPU) and the tile stage's forward-mode
-    kernel carrying all six in one pass (K = 6); the primal is computed once.
+    kernel carrying all six in one pass (K = 6); the primal is computed once. ``rs_twist``:
+    the render of a rolling-shutter frame (``render``'s), its tangents with the twist held.
     """
     means, scales, quats, colors, opacities = gs
     dt = jnp.result_type(means, scales, quats, colors, opacities, T)
     means, scales, quats, colors, opacities, T = (jnp.asarray(x, dt) for x in (means, scales, quats, colors, opacities, T))
     proj, (t_m2, t_con, t_z) = project_pose_tangents(means, scales, quats, opacities, cam, T, jnp.eye(6, dtype=dt),
-                                                     low_pass)
+                                                     low_pass, None if rs_twist is None else jnp.asarray(rs_twist, dt))
     features = jnp.concatenate([colors, proj.depths[:, None]], axis=-1)
     t_feat = jnp.concatenate([jnp.zeros((6, *colors.shape), dt), t_z[..., None]], axis=-1)
     depths, rects = jax.lax.stop_gradient(proj.depths), proj.rects
@@ -290,7 +291,15 @@ def rolling_shutter(images, d_images, xi: jnp.ndarray, readout: float):
     k = lambda x, lead: kappa.reshape((1,) * lead + (H,) + (1,) * (x.ndim - lead - 1))  # noqa: E731
     xi = xi.astype(images[0].dtype)
     shifted = tuple(im + k(im, 0) * jnp.tensordot(xi, d, 1) for im, d in zip(images, d_images))
-    return shifted, tuple(d * (1.0 + k(d, 1)) for d in d_images)
+    return shifted, shutter_tangents(d_images, readout)
+
+
+def shutter_tangents(d_images, readout: float):
+    """Pose tangents ``[6, H, ...]`` of a rolling-shutter render whose twist
+    ``readout log(T T_prev^-1)`` moves with ``T``: row ``v`` by ``1 + kappa(v)``."""
+    H = d_images[0].shape[1]
+    kappa = readout * ((jnp.arange(H, dtype=d_images[0].dtype) + 0.5) / H - 0.5)
+    return tuple(d * (1.0 + kappa.reshape((1, H) + (1,) * (d.ndim - 2))) for d in d_images)
 
 
 def residual_jacobian(images, d_images, exposure, fr: FrameData, rgb_mask, cfg: SlamConfig):
@@ -349,10 +358,16 @@ def gn_system(gs, cam: Camera, T: jnp.ndarray, exposure: jnp.ndarray, fr: FrameD
     ``k_ref``: thresholds for ``cost_ref`` (default: this point's own); ``low_pass``: the
     render's screen-space low-pass (pixels^2); ``T_prev``: the previous frame's pose, for
     the ``track_rolling_shutter`` model (:func:`rolling_shutter`)."""
-    images, d_images = linearize_pose(gs, cam, T, low_pass)
-    if cfg.track_rolling_shutter != 0 and T_prev is not None:
-        images, d_images = rolling_shutter(images, d_images, se3_log(T @ pose_inverse(T_prev)),
-                                           cfg.track_rolling_shutter)
+    R = cfg.track_rolling_shutter
+    if R != 0 and T_prev is not None and cfg.map_rolling_shutter:
+        # the map's own model (each splat at its row's pose), exact at any shift; the image
+        # model's first-order Taylor step goes wrong at shifts of a few pixels
+        images, d_images = linearize_pose(gs, cam, T, low_pass, R * se3_log(T @ pose_inverse(T_prev)))
+        d_images = shutter_tangents(d_images, R)
+    else:
+        images, d_images = linearize_pose(gs, cam, T, low_pass)
+        if R != 0 and T_prev is not None:
+            images, d_images = rolling_shutter(images, d_images, se3_log(T @ pose_inverse(T_prev)), R)
     r, c, J = residual_jacobian(images, d_images, exposure, fr, rgb_mask, cfg)
     k = huber_thresholds(r, c, cfg, huber_mult)
     H, g = normal_equations(r, c, J, k)
@@ -561,7 +576,11 @@ def track_step(state: SlamState, frame: FrameData, cam: Camera, cfg: SlamConfig)
         renders = iters
 
     T = orthonormalize(T)
-    out = render(*gs, cam, T)
+    # the render insertion and the tracking check compare with this frame: its own shutter
+    tw = None
+    if cfg.map_rolling_shutter and cfg.track_rolling_shutter != 0:
+        tw = cfg.track_rolling_shutter * se3_log(T @ pose_inverse(orthonormalize(T_prev)))
+    out = render(*gs, cam, T, rs_twist=tw)
     visible = out.visible & g.active
     ok = jnp.all(jnp.isfinite(T)) & jnp.isfinite(loss) & (loss < cfg.max_track_loss)
     new_state = state.replace(
@@ -577,6 +596,7 @@ def track_step(state: SlamState, frame: FrameData, cam: Camera, cfg: SlamConfig)
 
 
 @functools.partial(jax.jit, static_argnames=("cam",))
-def render_view(gmap, T_cw, cam: Camera):
-    """Full render of the map at ``T_cw`` (for evaluation, insertion and debugging)."""
-    return render(*activate(gmap), cam, T_cw)
+def render_view(gmap, T_cw, cam: Camera, rs_twist=None):
+    """Full render of the map at ``T_cw`` (for evaluation, insertion and debugging);
+    ``rs_twist``: as :func:`~udgs_jax.splatting.render`'s (a rolling-shutter frame)."""
+    return render(*activate(gmap), cam, T_cw, rs_twist=rs_twist)

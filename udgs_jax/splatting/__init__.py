@@ -53,6 +53,7 @@ def render(
     T_cw: jnp.ndarray,
     *,
     means2d_offset: Optional[jnp.ndarray] = None,
+    rs_twist: Optional[jnp.ndarray] = None,
     rasterizer: Callable[..., Raster] = rasterize,
     low_pass: float = LOW_PASS,
 ) -> RenderOutput:
@@ -69,6 +70,10 @@ def render(
         means2d_offset: optional ``[N, 2]`` added to the projected centres (pass zeros):
             its gradient is the view-space positional gradient that 3DGS densification
             accumulates (``d loss / d means2d`` in pixels).
+        rs_twist: optional ``[6]`` ``[rho, theta]``: the camera's motion from the first
+            row's exposure to the last's (a rolling shutter; ``T_cw`` is the middle row's
+            pose); each Gaussian is projected at the pose of the row it falls on, to first
+            order (:func:`~udgs_jax.splatting.projection.shutter_rows`). None: a global shutter.
         rasterizer: the tile stage; the FFI kernel by default, ``rasterize_reference`` for
             the dense reference.
         low_pass: screen-space low-pass variance in pixels^2 (static; see
@@ -85,7 +90,8 @@ def render(
     means, scales, quats, colors, opacities, T_cw = (
         jnp.asarray(a, dt) for a in (means, scales, quats, colors, opacities, T_cw)
     )
-    proj = project(means, scales, quats, opacities, cam, T_cw, low_pass)
+    proj = project(means, scales, quats, opacities, cam, T_cw, low_pass,
+                   None if rs_twist is None else jnp.asarray(rs_twist, dt))
     features = jnp.concatenate([colors, proj.depths[:, None]], axis=-1)
     means2d = proj.means2d if means2d_offset is None else proj.means2d + jnp.asarray(means2d_offset, dt)
     raster = rasterizer(

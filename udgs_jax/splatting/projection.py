@@ -71,7 +71,28 @@ def covariance3d(scales: jnp.ndarray, quats: jnp.ndarray) -> jnp.ndarray:
     return M @ jnp.swapaxes(M, -1, -2)
 
 
-def _camera_points(means, scales, quats, opacities, T_cw):
+def shutter_rows(pc: jnp.ndarray, cam: Camera, rs_twist: jnp.ndarray) -> jnp.ndarray:
+    """Camera-frame points ``pc [N, 3]`` as a rolling-shutter camera sees them, to first order.
+
+    Row ``v`` of ``H`` is exposed at ``Exp(kappa(v) rs_twist) T_cw`` with
+    ``kappa(v) = (v + 1/2) / H - 1/2`` (the middle row at ``T_cw``): ``rs_twist [6]``
+    ``[rho, theta]`` is the camera's motion from the first row's exposure to the last's, that
+    is the readout (a fraction of the frame interval) times the frame-to-frame motion. Each
+    point moves by ``kappa (rho + theta x p)`` with ``kappa`` of the row its centre projects
+    to at ``T_cw``, clipped to the frame (a splat is one rigid thing at one row's pose, exact
+    to first order in the motion for splats a few rows tall; the row moves by a few pixels at
+    most, which changes ``kappa`` by less than 1 % of the motion). The point's rotation is
+    left at ``T_cw``'s (``kappa |theta|`` is below 0.01 rad at TUM's fastest motion);
+    :func:`project` shears the splat's 2D covariance for the rows it spans.
+    """
+    rs_twist = jnp.asarray(rs_twist, pc.dtype)
+    z = jnp.where(pc[:, 2] > NEAR_PLANE, pc[:, 2], 1.0)
+    v = cam.fy * pc[:, 1] / z + cam.cy
+    kappa = jnp.clip((v + 0.5) / cam.height - 0.5, -0.5, 0.5)[:, None]
+    return pc + kappa * (rs_twist[:3] + jnp.cross(rs_twist[3:], pc))
+
+
+def _camera_points(means, scales, quats, opacities, T_cw, cam=None, rs_twist=None):
     """Camera-frame centres, Gaussian axes and the culling both projections share, as [N]
     components (structure of arrays).
 
@@ -86,8 +107,13 @@ def _camera_points(means, scales, quats, opacities, T_cw):
     matrix product: written per component, XLA fused its strided reads of ``means`` into
     every ``[K, N]`` loop of :func:`project_pose_tangents`, which made a linearisation 2.5x
     slower (experiments/results/speed.md, "A regression found and fixed").
+
+    ``rs_twist`` (with ``cam``): a rolling-shutter camera's motion over the readout
+    (:func:`shutter_rows`); None: a global shutter.
     """
     pc = means @ T_cw[:3, :3].T + T_cw[:3, 3]
+    if rs_twist is not None:
+        pc = shutter_rows(pc, cam, rs_twist)
     px, py, pz = pc[:, 0], pc[:, 1], pc[:, 2]
     s0, s1, s2 = scales[:, 0], scales[:, 1], scales[:, 2]
     qw, qx, qy, qz = quats[:, 0], quats[:, 1], quats[:, 2], quats[:, 3]
@@ -114,6 +140,7 @@ def project(
     cam: Camera,
     T_cw: jnp.ndarray,
     low_pass: float = LOW_PASS,
+    rs_twist: jnp.ndarray | None = None,
 ) -> Projected:
     """Project Gaussians into ``cam`` at pose ``T_cw``.
 
@@ -127,13 +154,15 @@ def project(
         low_pass: the screen-space low-pass variance (pixels^2) added to every 2D
             covariance (3DGS's 0.3); a render at a reduced resolution that stands in for a
             block-averaged image uses :func:`block_low_pass`.
+        rs_twist: optional ``[6]`` motion of a rolling-shutter camera over its readout
+            (:func:`shutter_rows`); None (or zeros): a global shutter at ``T_cw``.
 
     Returns:
         :class:`Projected`; float fields share the inputs' dtype.
     """
     R = T_cw[:3, :3]
     in_front, (x, y, z), (s0, s1, s2), ((r00, r01, r02), (r10, r11, r12), (r20, r21, r22)) = _camera_points(
-        means, scales, quats, opacities, T_cw)
+        means, scales, quats, opacities, T_cw, cam, rs_twist)
     inv_z = 1.0 / z
 
     tan_x, tan_y = cam.tan_half_fov
@@ -150,6 +179,21 @@ def project(
     b10 = (a10 * r00 + a11 * r10 + a12 * r20) * s0
     b11 = (a10 * r01 + a11 * r11 + a12 * r21) * s1
     b12 = (a10 * r02 + a11 * r12 + a12 * r22) * s2
+    if rs_twist is not None:
+        # a splat spans rows, each at its own pose: to first order the image motion m of its
+        # centre over the readout shears it, a point d_v rows below the centre moving by
+        # (d_v / H) m more; Sigma2d -> A Sigma2d A^T with A = I + m [0, 1] / H
+        # (m = J v with the clamped J of the covariance: near the camera plane and far outside
+        # the view the unclamped one would shear a splat across the whole image; a shear
+        # beyond 1/4 of the rows is no first-order effect, and is clipped)
+        tw = jnp.asarray(rs_twist, x.dtype)
+        vx = tw[0] + tw[4] * z - tw[5] * y
+        vy = tw[1] + tw[5] * x - tw[3] * z
+        vz = tw[2] + tw[3] * y - tw[4] * x
+        su = jnp.clip((j00 * vx + j02 * vz) / cam.height, -0.25, 0.25)
+        sv = jnp.clip((j11 * vy + j12 * vz) / cam.height, -0.25, 0.25)
+        b00, b01, b02 = b00 + su * b10, b01 + su * b11, b02 + su * b12
+        b10, b11, b12 = (1.0 + sv) * b10, (1.0 + sv) * b11, (1.0 + sv) * b12
     a = b00 * b00 + b01 * b01 + b02 * b02 + low_pass
     b = b00 * b10 + b01 * b11 + b02 * b12
     c = b10 * b10 + b11 * b11 + b12 * b12 + low_pass
@@ -190,6 +234,7 @@ def project_pose_tangents(
     T_cw: jnp.ndarray,
     tangents: jnp.ndarray,
     low_pass: float = LOW_PASS,
+    rs_twist: jnp.ndarray | None = None,
 ) -> tuple[Projected, tuple[jnp.ndarray, jnp.ndarray, jnp.ndarray]]:
     """:func:`project` and its derivatives w.r.t. a left pose perturbation, written out.
 
@@ -202,16 +247,21 @@ def project_pose_tangents(
     per tangent while XLA fuses these loops (tracking's K = 6 Jacobian pays for it on
     every linearisation).
 
+    With ``rs_twist`` (a rolling shutter, held fixed) the primal is ``project``'s with it and
+    the tangents are those of the shifted camera-frame points, without the shift's and the
+    shear's own (second-order: ``kappa |theta_twist|`` against 1) variation: a Jacobian for
+    Gauss-Newton, whose fixed point is set by the exact primal.
+
     Args: as :func:`project`, plus ``tangents [K, 6]`` directions ``[rho, theta]``.
     Returns: ``(project(...), (d_means2d [K, N, 2], d_conics [K, N, 3], d_depths [K, N]))``.
     """
-    proj = project(means, scales, quats, opacities, cam, T_cw, low_pass)
+    proj = project(means, scales, quats, opacities, cam, T_cw, low_pass, rs_twist)
     dtype = means.dtype
     tangents = jnp.asarray(tangents, dtype)
     rho, theta = tangents[:, :3], tangents[:, 3:]
     R = T_cw[:3, :3]
     # The primal intermediates, recomputed exactly as project() does (XLA shares them).
-    in_front, (x, y, z), sc, Rq = _camera_points(means, scales, quats, opacities, T_cw)
+    in_front, (x, y, z), sc, Rq = _camera_points(means, scales, quats, opacities, T_cw, cam, rs_twist)
     inv_z = 1.0 / z
     tan_x, tan_y = cam.tan_half_fov
     qx, qy = x * inv_z, y * inv_z
