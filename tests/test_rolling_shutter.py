@@ -148,3 +148,52 @@ def test_render_rs_twist_zero_is_global_and_gradients_flow(x64):
     fd = (loss(scene[0], tw + e) - loss(scene[0], tw - e)) / 2
     np.testing.assert_allclose(float(jnp.dot(g_tw, jnp.asarray(e))), float(fd), rtol=1e-4)
     assert np.all(np.isfinite(np.asarray(g_means)))
+
+
+def test_pose_tangents_with_shutter_near_autodiff(x64):
+    """With ``rs_twist`` held, ``project_pose_tangents`` drops only the second-order variation
+    of the shift and the shear: within a few per cent of autodiff through ``project``."""
+    from udgs_jax.splatting.projection import project, project_pose_tangents
+
+    sc = [jnp.asarray(a) for a in random_scene(3, n=80)]
+    T0 = jnp.asarray(pose(3))
+    tw = jnp.asarray(0.02 * np.random.default_rng(1).normal(size=6) / np.sqrt(6))
+
+    def f(tau):
+        p = project(sc[0], sc[1], sc[2], sc[4], CAM, retract(tau, T0), rs_twist=tw)
+        return p.means2d, p.conics, p.depths
+
+    _, ref = jax.vmap(lambda v: jax.jvp(f, (jnp.zeros(6),), (v,)), out_axes=(None, 0))(jnp.eye(6))
+    proj, got = project_pose_tangents(sc[0], sc[1], sc[2], sc[4], CAM, T0, jnp.eye(6), rs_twist=tw)
+    p_ref = project(sc[0], sc[1], sc[2], sc[4], CAM, T0, rs_twist=tw)
+    np.testing.assert_allclose(np.asarray(proj.means2d), np.asarray(p_ref.means2d), rtol=1e-12)
+    for a, b in zip(got, ref):
+        a, b = np.asarray(a), np.asarray(b)
+        assert np.abs(a - b).max() < 0.05 * np.abs(b).max(), (np.abs(a - b).max(), np.abs(b).max())
+
+
+def test_seeding_with_shutter_lands_on_its_pixels():
+    """Points seeded from a rolling-shutter keyframe, projected as ``render(..., rs_twist=)``
+    projects them, land back on the pixels they were seeded from."""
+    from udgs_jax.geometry import Camera
+    from udgs_jax.seeding import seed_gaussians
+    from udgs_jax.splatting.projection import project
+
+    cam = Camera(fx=120.0, fy=120.0, cx=40.0, cy=30.0, width=80, height=60)
+    rng = np.random.default_rng(0)
+    rgb = rng.uniform(0, 1, (60, 80, 3))  # texture: every cell splits to pixels
+    depth = 2.0 + 0.5 * np.linspace(0, 1, 80)[None, :] * np.ones((60, 1))
+    T = np.eye(4)
+    tw = np.array([0.02, -0.01, 0.005, 0.01, 0.02, -0.005])
+    new = seed_gaussians(rgb, depth, np.ones((60, 80), bool), cam, T, cell_max=1, cell_min=1, rs_twist=tw)
+    n = len(new["means"])
+    args = (jnp.asarray(new["means"], jnp.float32), jnp.ones((n, 3), jnp.float32) * 1e-3,
+            jnp.tile(jnp.asarray([1.0, 0, 0, 0], jnp.float32), (n, 1)), jnp.ones((n,), jnp.float32))
+    px = np.stack(np.meshgrid(np.arange(80), np.arange(60)), -1).reshape(-1, 2)  # pixel centres at integers
+
+    def err(rs):
+        m2 = np.asarray(project(*args, cam, jnp.asarray(T, jnp.float32), rs_twist=rs).means2d)
+        return np.median(np.linalg.norm(m2 - px, axis=-1))  # single-pixel cells, in row-major order
+
+    assert err(jnp.asarray(tw, jnp.float32)) < 0.05
+    assert err(None) > 0.5  # without the shutter they would be a pixel off (median)

@@ -62,8 +62,8 @@ track_gn_fine_iters: 0
 track_gn_exposure: false
 # Rolling-shutter readout of the RGB camera as a fraction of the frame interval (top row first; negative: bottom row first; 0 = global shutter). 'gn' then models row v as seen at the pose moved by kappa(v) = R (v / H - 1/2) of the frame-to-frame motion, to first order through the pose Jacobian it already has; the pose is the middle row's. 'gn' only (Adam ignores it); mapping too with map_rolling_shutter.
 track_rolling_shutter: 0.0
-# Mapping (and the keyframe's insertion, the evaluation renders) models the same readout (track_rolling_shutter): each keyframe is rendered with every Gaussian at the pose of the row it falls on, moved along the keyframe's frame-to-frame motion (render's rs_twist), so the map is fitted undistorted; off: each keyframe at one pose, and the map carries the keyframes' shutter distortion.
-map_rolling_shutter: false
+# The map models the same readout (track_rolling_shutter) wherever it is rendered: mapping draws each keyframe with every Gaussian at the pose of the row it falls on, moved along the keyframe's frame-to-frame motion (render's rs_twist), insertion seeds from the rows' poses, 'gn' tracking linearises that render (exact at any shift) and the evaluation renders each frame with its motion, so the map is fitted undistorted. Off: keyframes at one pose (the map carries their distortion) and tracking's first-order image model.
+map_rolling_shutter: true
 # Initial Levenberg-Marquardt damping mu of (H + mu diag H) delta = -g (adapted per step).
 track_lm_damping: 0.001
 # 'gn' Huber threshold in robust standard deviations (1.4826 x median |r|, re-estimated at each linearisation, per colour / depth term; the first linearisations start at 4 and shrink to it): least squares inside, L1 (the tracking loss) beyond.

@@ -50,13 +50,14 @@ CALIBRATIONS: dict[str, tuple[Camera, np.ndarray]] = {
 
 
 # Rolling-shutter readout of the RGB cameras as a fraction of the frame interval, top row
-# first: the value tracking models (SlamConfig.track_rolling_shutter) unless the run sets it.
-# An effective value, chosen by the SLAM's accuracy, not a datasheet readout: with tracking
-# modelling the shutter and mapping not, 0.3 was the best of 0 / 0.3 / 0.5 / 0.8 on fr3_teddy
-# and of 0 / 0.3 / 0.5 on fr1_xyz (experiments/results/tracking_gn.md section 6). freiburg2's
-# Kinect is freiburg1's model; not measured. A sequence folder may hold ROLLING_SHUTTER_FILE
-# (one number) to say otherwise: experiments.synthetic_room writes its own (0 = global shutter).
-ROLLING_SHUTTER = {"freiburg1": 0.3, "freiburg2": 0.3, "freiburg3": 0.3}
+# first: the value tracking and mapping model (SlamConfig.track_rolling_shutter,
+# map_rolling_shutter) unless the run sets it. An effective value, chosen by the SLAM's
+# accuracy, not a datasheet readout: with the map modelling the shutter too, 0.6 was the best
+# of 0.3 / 0.6 / 0.9 / 1.2 on fr1_xyz and 0.3 of 0.3 / 0.6 / 0.9 on fr3_teddy by ATE
+# (experiments/results/tracking_gn.md section 7). freiburg2's Kinect is freiburg1's model;
+# not measured. A sequence folder may hold ROLLING_SHUTTER_FILE (one number) to say
+# otherwise: experiments.synthetic_room writes its own (0 = global shutter).
+ROLLING_SHUTTER = {"freiburg1": 0.6, "freiburg2": 0.6, "freiburg3": 0.3}
 ROLLING_SHUTTER_FILE = "rolling_shutter.txt"
 
 

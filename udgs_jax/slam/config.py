@@ -68,10 +68,11 @@ DOCS: dict[str, str] = {
     "first; negative: bottom row first; 0 = global shutter). 'gn' then models row v as seen at the pose moved by "
     "kappa(v) = R (v / H - 1/2) of the frame-to-frame motion, to first order through the pose Jacobian it already has; "
     "the pose is the middle row's. 'gn' only (Adam ignores it); mapping too with map_rolling_shutter.",
-    "map_rolling_shutter": "Mapping (and the keyframe's insertion, the evaluation renders) models the same readout "
-    "(track_rolling_shutter): each keyframe is rendered with every Gaussian at the pose of the row it falls on, moved "
-    "along the keyframe's frame-to-frame motion (render's rs_twist), so the map is fitted undistorted; off: each "
-    "keyframe at one pose, and the map carries the keyframes' shutter distortion.",
+    "map_rolling_shutter": "The map models the same readout (track_rolling_shutter) wherever it is rendered: mapping "
+    "draws each keyframe with every Gaussian at the pose of the row it falls on, moved along the keyframe's "
+    "frame-to-frame motion (render's rs_twist), insertion seeds from the rows' poses, 'gn' tracking linearises that "
+    "render (exact at any shift) and the evaluation renders each frame with its motion, so the map is fitted "
+    "undistorted. Off: keyframes at one pose (the map carries their distortion) and tracking's first-order image model.",
     "track_lm_damping": "Initial Levenberg-Marquardt damping mu of (H + mu diag H) delta = -g (adapted per step).",
     "track_huber": "'gn' Huber threshold in robust standard deviations (1.4826 x median |r|, re-estimated at each "
     "linearisation, per colour / depth term; the first linearisations start at 4 and shrink to it): least squares "
@@ -211,7 +212,7 @@ class SlamConfig:
     track_gn_fine_iters: int = 0
     track_gn_exposure: bool = False
     track_rolling_shutter: float = 0.0
-    map_rolling_shutter: bool = False
+    map_rolling_shutter: bool = True
     track_lm_damping: float = 1e-3
     track_huber: float = 0.5
     track_scale: float = 0.5

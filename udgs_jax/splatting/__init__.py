@@ -73,7 +73,7 @@ def render(
         rs_twist: optional ``[6]`` ``[rho, theta]``: the camera's motion from the first
             row's exposure to the last's (a rolling shutter; ``T_cw`` is the middle row's
             pose); each Gaussian is projected at the pose of the row it falls on, to first
-            order (:func:`~udgs_jax.splatting.projection.shutter_rows`). None: a global shutter.
+            order (:func:`~udgs_jax.splatting.projection.shutter_means`). None: a global shutter.
         rasterizer: the tile stage; the FFI kernel by default, ``rasterize_reference`` for
             the dense reference.
         low_pass: screen-space low-pass variance in pixels^2 (static; see

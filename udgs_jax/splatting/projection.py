@@ -71,28 +71,37 @@ def covariance3d(scales: jnp.ndarray, quats: jnp.ndarray) -> jnp.ndarray:
     return M @ jnp.swapaxes(M, -1, -2)
 
 
-def shutter_rows(pc: jnp.ndarray, cam: Camera, rs_twist: jnp.ndarray) -> jnp.ndarray:
-    """Camera-frame points ``pc [N, 3]`` as a rolling-shutter camera sees them, to first order.
+def shutter_means(means: jnp.ndarray, cam: Camera, T_cw: jnp.ndarray, rs_twist: jnp.ndarray) -> jnp.ndarray:
+    """World-frame centres ``means [N, 3]`` moved so that ``T_cw`` projects them where a
+    rolling-shutter camera sees them, to first order.
 
     Row ``v`` of ``H`` is exposed at ``Exp(kappa(v) rs_twist) T_cw`` with
     ``kappa(v) = (v + 1/2) / H - 1/2`` (the middle row at ``T_cw``): ``rs_twist [6]``
     ``[rho, theta]`` is the camera's motion from the first row's exposure to the last's, that
-    is the readout (a fraction of the frame interval) times the frame-to-frame motion. Each
-    point moves by ``kappa (rho + theta x p)`` with ``kappa`` of the row its centre projects
-    to at ``T_cw``, clipped to the frame (a splat is one rigid thing at one row's pose, exact
-    to first order in the motion for splats a few rows tall; the row moves by a few pixels at
-    most, which changes ``kappa`` by less than 1 % of the motion). The point's rotation is
-    left at ``T_cw``'s (``kappa |theta|`` is below 0.01 rad at TUM's fastest motion);
-    :func:`project` shears the splat's 2D covariance for the rows it spans.
+    is the readout (a fraction of the frame interval) times the frame-to-frame motion. A
+    camera-frame point ``p`` moves by ``kappa (rho + theta x p)`` with ``kappa`` of the row
+    its centre projects to at ``T_cw``, clipped to the frame (a splat is one rigid thing at
+    one row's pose, exact to first order in the motion for splats a few rows tall; the row
+    moves by a few pixels at most, which changes ``kappa`` by less than 1 % of the motion);
+    the world point by ``R^T`` of that. The splat's rotation is left at ``T_cw``'s
+    (``kappa |theta|`` is below 0.01 rad at TUM's fastest motion); :func:`project` shears its
+    2D covariance for the rows it spans. Moved in the world frame, the centres enter the
+    projection (and its pose tangents) as any centres do: done in the camera frame, XLA
+    fused the shift into every ``[K, N]`` loop of :func:`project_pose_tangents` (a tracking
+    linearisation 2.4x slower, measured).
     """
-    rs_twist = jnp.asarray(rs_twist, pc.dtype)
-    z = jnp.where(pc[:, 2] > NEAR_PLANE, pc[:, 2], 1.0)
-    v = cam.fy * pc[:, 1] / z + cam.cy
-    kappa = jnp.clip((v + 0.5) / cam.height - 0.5, -0.5, 0.5)[:, None]
-    return pc + kappa * (rs_twist[:3] + jnp.cross(rs_twist[3:], pc))
+    # per component ([N] loops; XLA's CPU code for a minor axis of 3 is several times slower)
+    tw = jnp.asarray(rs_twist, means.dtype)
+    R, t = T_cw[:3, :3], T_cw[:3, 3]
+    m = [means[:, i] for i in range(3)]
+    x, y, z = (R[i, 0] * m[0] + R[i, 1] * m[1] + R[i, 2] * m[2] + t[i] for i in range(3))
+    kappa = jnp.clip((cam.fy * y / jnp.where(z > NEAR_PLANE, z, 1.0) + cam.cy + 0.5) / cam.height - 0.5, -0.5, 0.5)
+    d = (kappa * (tw[0] + tw[4] * z - tw[5] * y), kappa * (tw[1] + tw[5] * x - tw[3] * z),
+         kappa * (tw[2] + tw[3] * y - tw[4] * x))
+    return jnp.stack([m[j] + R[0, j] * d[0] + R[1, j] * d[1] + R[2, j] * d[2] for j in range(3)], -1)
 
 
-def _camera_points(means, scales, quats, opacities, T_cw, cam=None, rs_twist=None):
+def _camera_points(means, scales, quats, opacities, T_cw):
     """Camera-frame centres, Gaussian axes and the culling both projections share, as [N]
     components (structure of arrays).
 
@@ -107,13 +116,8 @@ def _camera_points(means, scales, quats, opacities, T_cw, cam=None, rs_twist=Non
     matrix product: written per component, XLA fused its strided reads of ``means`` into
     every ``[K, N]`` loop of :func:`project_pose_tangents`, which made a linearisation 2.5x
     slower (experiments/results/speed.md, "A regression found and fixed").
-
-    ``rs_twist`` (with ``cam``): a rolling-shutter camera's motion over the readout
-    (:func:`shutter_rows`); None: a global shutter.
     """
     pc = means @ T_cw[:3, :3].T + T_cw[:3, 3]
-    if rs_twist is not None:
-        pc = shutter_rows(pc, cam, rs_twist)
     px, py, pz = pc[:, 0], pc[:, 1], pc[:, 2]
     s0, s1, s2 = scales[:, 0], scales[:, 1], scales[:, 2]
     qw, qx, qy, qz = quats[:, 0], quats[:, 1], quats[:, 2], quats[:, 3]
@@ -155,14 +159,16 @@ def project(
             covariance (3DGS's 0.3); a render at a reduced resolution that stands in for a
             block-averaged image uses :func:`block_low_pass`.
         rs_twist: optional ``[6]`` motion of a rolling-shutter camera over its readout
-            (:func:`shutter_rows`); None (or zeros): a global shutter at ``T_cw``.
+            (:func:`shutter_means`); None (or zeros): a global shutter at ``T_cw``.
 
     Returns:
         :class:`Projected`; float fields share the inputs' dtype.
     """
     R = T_cw[:3, :3]
+    if rs_twist is not None:
+        means = shutter_means(means, cam, T_cw, rs_twist)
     in_front, (x, y, z), (s0, s1, s2), ((r00, r01, r02), (r10, r11, r12), (r20, r21, r22)) = _camera_points(
-        means, scales, quats, opacities, T_cw, cam, rs_twist)
+        means, scales, quats, opacities, T_cw)
     inv_z = 1.0 / z
 
     tan_x, tan_y = cam.tan_half_fov
@@ -256,12 +262,14 @@ def project_pose_tangents(
     Returns: ``(project(...), (d_means2d [K, N, 2], d_conics [K, N, 3], d_depths [K, N]))``.
     """
     proj = project(means, scales, quats, opacities, cam, T_cw, low_pass, rs_twist)
+    if rs_twist is not None:
+        means = shutter_means(means, cam, T_cw, rs_twist)
     dtype = means.dtype
     tangents = jnp.asarray(tangents, dtype)
     rho, theta = tangents[:, :3], tangents[:, 3:]
     R = T_cw[:3, :3]
     # The primal intermediates, recomputed exactly as project() does (XLA shares them).
-    in_front, (x, y, z), sc, Rq = _camera_points(means, scales, quats, opacities, T_cw, cam, rs_twist)
+    in_front, (x, y, z), sc, Rq = _camera_points(means, scales, quats, opacities, T_cw)
     inv_z = 1.0 / z
     tan_x, tan_y = cam.tan_half_fov
     qx, qy = x * inv_z, y * inv_z
