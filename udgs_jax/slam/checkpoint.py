@@ -39,7 +39,7 @@ from udgs_jax.slam.session import Session
 from udgs_jax.slam.state import init_state
 
 FORMAT = "udgs-slam-checkpoint"
-VERSION = 1
+VERSION = 2  # 2: keyframes store their motion (the rolling-shutter model)
 CHECKPOINT_NAME = "checkpoint.npz"
 
 # HostState fields stored as JSON (the rest are arrays, below)

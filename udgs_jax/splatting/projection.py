@@ -145,6 +145,7 @@ def project(
     T_cw: jnp.ndarray,
     low_pass: float = LOW_PASS,
     rs_twist: jnp.ndarray | None = None,
+    shifted: bool = False,
 ) -> Projected:
     """Project Gaussians into ``cam`` at pose ``T_cw``.
 
@@ -160,12 +161,13 @@ def project(
             block-averaged image uses :func:`block_low_pass`.
         rs_twist: optional ``[6]`` motion of a rolling-shutter camera over its readout
             (:func:`shutter_means`); None (or zeros): a global shutter at ``T_cw``.
+        shifted: ``means`` are already :func:`shutter_means`'s (the covariance's shear only).
 
     Returns:
         :class:`Projected`; float fields share the inputs' dtype.
     """
     R = T_cw[:3, :3]
-    if rs_twist is not None:
+    if rs_twist is not None and not shifted:
         means = shutter_means(means, cam, T_cw, rs_twist)
     in_front, (x, y, z), (s0, s1, s2), ((r00, r01, r02), (r10, r11, r12), (r20, r21, r22)) = _camera_points(
         means, scales, quats, opacities, T_cw)
@@ -261,9 +263,9 @@ def project_pose_tangents(
     Args: as :func:`project`, plus ``tangents [K, 6]`` directions ``[rho, theta]``.
     Returns: ``(project(...), (d_means2d [K, N, 2], d_conics [K, N, 3], d_depths [K, N]))``.
     """
-    proj = project(means, scales, quats, opacities, cam, T_cw, low_pass, rs_twist)
     if rs_twist is not None:
         means = shutter_means(means, cam, T_cw, rs_twist)
+    proj = project(means, scales, quats, opacities, cam, T_cw, low_pass, rs_twist, shifted=True)
     dtype = means.dtype
     tangents = jnp.asarray(tangents, dtype)
     rho, theta = tangents[:, :3], tangents[:, 3:]
