@@ -197,3 +197,54 @@ def test_seeding_with_shutter_lands_on_its_pixels():
 
     assert err(jnp.asarray(tw, jnp.float32)) < 0.05
     assert err(None) > 0.5  # without the shutter they would be a pixel off (median)
+
+
+def test_slam_keeps_each_keyframes_motion_for_its_shutter():
+    """With ``map_rolling_shutter`` the keyframes store the motion into them (what mapping
+    moves their rows along), and the evaluation renders each frame with its own twist."""
+    import dataclasses
+
+    from test_slam import FAST, synthetic_frames
+
+    from udgs_jax.geometry import se3_log
+    from udgs_jax.slam import SlamConfig, run
+
+    frames = synthetic_frames(5)
+    cfg = SlamConfig(**{**FAST, "track_rolling_shutter": 0.5, "kf_max_interval": 2})
+    assert cfg.map_rolling_shutter  # the default
+    res = run(frames, cfg)
+    kfs = res.state.kfs
+    w2c = [np.linalg.inv(T) for T in res.tracked_c2w]
+    for slot, i in enumerate(res.kf_frames):
+        want = np.zeros(6) if i == 0 else np.asarray(se3_log(jnp.asarray(w2c[i] @ np.linalg.inv(w2c[i - 1]), jnp.float32)))
+        np.testing.assert_allclose(np.asarray(kfs.motion[slot]), want, atol=2e-4)
+        np.testing.assert_allclose(res.frame_twist(i), 0.5 * np.asarray(kfs.motion[slot]), rtol=1e-6)
+    assert len(res.kf_frames) >= 2 and np.abs(np.asarray(kfs.motion[1])).max() > 1e-3
+    j = next(i for i in range(1, 5) if i not in res.kf_frames)
+    tw = res.frame_twist(j)
+    assert np.abs(tw).max() > 1e-3
+    a, b = res.render_frame(j), res.render(res.poses_c2w[j])
+    assert np.abs(np.asarray(a.color) - np.asarray(b.color)).max() > 1e-3  # the shutter is rendered
+    off = dataclasses.replace(res, config=cfg.replace(map_rolling_shutter=False))
+    assert off.frame_twist(j) is None
+
+
+def test_shear_keeps_off_screen_splats_off_screen():
+    """Splats 2.4 cm in front of the camera and 100 focal lengths to the side (the synthetic
+    room's side walls at frame 20): culled without the shutter, they must stay off the
+    image with it. The shear uses the covariance's clamped Jacobian and is clipped; the
+    unclamped shear gave them radii of 1.5 million pixels (0.15 mean colour error against
+    the exact rows over the whole image)."""
+    from udgs_jax.data.tum import calibration
+    from udgs_jax.splatting.projection import project
+
+    cam = calibration("freiburg3")[0]
+    means = jnp.asarray([[2.697, -1.780, 0.0237], [-2.304, 0.865, 0.0250], [0.1, 0.05, 2.0]], jnp.float32)
+    n = len(means)
+    args = (means, jnp.full((n, 3), 0.0098, jnp.float32), jnp.tile(jnp.asarray([1.0, 0, 0, 0], jnp.float32), (n, 1)),
+            jnp.full((n,), 0.98, jnp.float32))
+    tw = jnp.asarray([0.0095, 0.0023, -0.0042, -0.0013, -0.0107, 0.0010], jnp.float32)
+    r0 = np.asarray(project(*args, cam, jnp.eye(4)).radii)
+    r1 = np.asarray(project(*args, cam, jnp.eye(4), rs_twist=tw).radii)
+    assert r0[0] == r0[1] == 0 and r0[2] > 0
+    assert r1[0] == r1[1] == 0 and r1[2] <= 1.3 * r0[2] + 1, (r0, r1)
