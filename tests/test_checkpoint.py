@@ -88,7 +88,7 @@ def test_old_or_foreign_checkpoint_is_refused(frames, tmp_path):
         np.savez(p, **{**data, "meta": np.frombuffer(json.dumps({**meta, **changes}).encode(), np.uint8)})
         return p
 
-    with pytest.raises(CheckpointError, match=r"old\.npz: checkpoint format version 0, this code reads version 1 \(older"):
+    with pytest.raises(CheckpointError, match=r"old\.npz: checkpoint format version 0, this code reads version 2 \(older"):
         load_checkpoint(write("old.npz", version=0))
     with pytest.raises(CheckpointError, match=r"other\.npz: not a SLAM checkpoint"):
         load_checkpoint(write("other.npz", format="something else"))
