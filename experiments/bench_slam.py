@@ -68,7 +68,7 @@ def bench_once(args) -> dict:
     import jax
     import jax.monitoring
 
-    from experiments.tum import DEFAULT_CONFIG, _parse_set, camera_settings, trajectory_metrics
+    from experiments.tum import DEFAULT_CONFIG, _parse_set, camera_settings, resolution_settings, trajectory_metrics
     from udgs_jax.data.dataset import open_dataset
     from udgs_jax.depth import make_depth_source
     from udgs_jax.slam import run
@@ -87,7 +87,7 @@ def bench_once(args) -> dict:
     overrides["progress"] = False
     cfg = load_config(args.config or DEFAULT_CONFIG, overrides)
     seq = open_dataset(args.seq, args.data, max_frames=args.max_frames, scale=args.scale)
-    cfg = camera_settings(cfg, seq, overrides)
+    cfg = resolution_settings(camera_settings(cfg, seq, overrides), seq.camera, overrides)
     depth_fn = None
     if args.depth != "sensor":
         src = make_depth_source(args.depth, cache_dir=REPO / ".cache" / "depth", sequence_key=f"{seq.name}_s{args.scale}")

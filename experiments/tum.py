@@ -282,6 +282,34 @@ def camera_settings(cfg, seq, overrides: dict):
     return cfg.replace(track_rolling_shutter=rs)
 
 
+# The pixel-sized settings of the default configuration were measured at 320x240. A wider
+# image (--scale 1.0: 640x480) gets them scaled by f = width / 320 (a power of two >= 2):
+# tracking renders at the same pixel count (track_scale / f) and seeding cells are f times
+# as large in pixels, so the map has about as many Gaussians per surface as at 320x240
+# (experiments/results/speed.md: fr3_teddy at 640x480 0.44 -> 0.66 FPS, ATE 0.63 -> 0.57 cm).
+RESOLUTION_KEYS = ("track_scale", "insert_cell_max", "insert_cell_min")
+BASE_WIDTH = 320
+
+
+def resolution_settings(cfg, camera, overrides: dict):
+    """The config with its pixel-sized settings scaled to ``camera``'s width (above): only
+    where each still holds the default value and ``--set`` does not name it; logged."""
+    from udgs_jax.slam import SlamConfig
+
+    f = camera.width // BASE_WIDTH
+    if f < 2 or f & (f - 1) or camera.width % BASE_WIDTH:
+        return cfg
+    base = SlamConfig()
+    todo = {k: getattr(cfg, k) for k in RESOLUTION_KEYS if k not in overrides and getattr(cfg, k) == getattr(base, k)}
+    new = {k: (v / f if k == "track_scale" else int(v * f)) for k, v in todo.items()}
+    if new.get("track_scale", cfg.track_scale) < 1.0 / 8 or not new:
+        return cfg
+    logging.info("%dx%d images: %s (the defaults' pixel sizes were measured at %d wide; --set any of them to "
+                 "choose it)", camera.width, camera.height, ", ".join(f"{k} {todo[k]} -> {v}" for k, v in new.items()),
+                 BASE_WIDTH)
+    return cfg.replace(**new)
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m experiments.tum", description=__doc__.split("\n")[0])
     p.add_argument("--seq", default="fr3_teddy", help="short name (fr1_desk, fr3_teddy, ...), TUM folder name or path")
@@ -348,7 +376,7 @@ def main(argv=None) -> int:
     except DataError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    cfg = camera_settings(cfg, seq, overrides)
+    cfg = resolution_settings(camera_settings(cfg, seq, overrides), seq.camera, overrides)
     depth_name = args.depth
     out = Path(args.out or args.resume or REPO / "experiments" / "out" / f"{args.seq}_{depth_name.split(':')[0]}")
     out.mkdir(parents=True, exist_ok=True)

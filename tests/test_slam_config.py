@@ -43,3 +43,22 @@ def test_unknown_key_and_types(tmp_path):
     cfg = load_config(p, {"seed": 3})
     assert cfg.track_iters == 7 and cfg.depth_filter is False and cfg.seed == 3
     hash(cfg)  # static under jit
+
+
+def test_resolution_settings_scale_the_pixel_sizes():
+    from experiments.tum import resolution_settings
+    from udgs_jax.geometry import Camera
+    from udgs_jax.slam import SlamConfig
+
+    cfg = SlamConfig()
+    at = lambda w, h: Camera(fx=500.0, fy=500.0, cx=w / 2, cy=h / 2, width=w, height=h)  # noqa: E731
+    assert resolution_settings(cfg, at(320, 240), {}) == cfg
+    assert resolution_settings(cfg, at(160, 120), {}) == cfg  # smaller: left as measured
+    c = resolution_settings(cfg, at(640, 480), {})
+    assert (c.track_scale, c.insert_cell_max, c.insert_cell_min) == (
+        cfg.track_scale / 2, 2 * cfg.insert_cell_max, 2 * cfg.insert_cell_min)
+    c = resolution_settings(cfg, at(640, 480), {"track_scale": 0.5})
+    assert c.track_scale == 0.5 and c.insert_cell_max == 2 * cfg.insert_cell_max
+    c = resolution_settings(cfg.replace(insert_cell_min=1), at(640, 480), {})  # a config's own choice
+    assert c.insert_cell_min == 1 and c.track_scale == cfg.track_scale / 2
+    assert resolution_settings(cfg, at(480, 360), {}) == cfg  # not a power-of-two multiple
