@@ -8,7 +8,8 @@ replacement), a stochastic estimate of the sum of Eq. 11 that keeps the per-iter
 fixed on a CPU. The loss is Eq. 10 plus the isotropy regulariser. Gaussians get
 per-group learning rates (``optax.partition``); the window's keyframe poses (except the
 oldest, fixed for gauge) and exposures are refined too, as tangents folded into the poses
-at the end of the call.
+at the end of the call. With ``map_rolling_shutter`` each keyframe is rendered as its
+rolling-shutter camera saw it (:func:`shutter_twist`: every Gaussian at the pose of its row).
 """
 from __future__ import annotations
 

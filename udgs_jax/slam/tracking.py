@@ -357,7 +357,9 @@ def gn_system(gs, cam: Camera, T: jnp.ndarray, exposure: jnp.ndarray, fr: FrameD
     ``huber_mult``: the Huber threshold in robust standard deviations (``track_huber``);
     ``k_ref``: thresholds for ``cost_ref`` (default: this point's own); ``low_pass``: the
     render's screen-space low-pass (pixels^2); ``T_prev``: the previous frame's pose, for
-    the ``track_rolling_shutter`` model (:func:`rolling_shutter`)."""
+    the ``track_rolling_shutter`` model: with ``map_rolling_shutter`` the map's own (each
+    Gaussian at its row's pose, :func:`linearize_pose` with ``rs_twist``), else the image's
+    first-order one (:func:`rolling_shutter`)."""
     R = cfg.track_rolling_shutter
     if R != 0 and T_prev is not None and cfg.map_rolling_shutter:
         # the map's own model (each splat at its row's pose), exact at any shift; the image
