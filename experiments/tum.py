@@ -118,7 +118,8 @@ def _save_row(path: Path, rgb: np.ndarray, o) -> None:
 def render_metrics(result, seq, out: Path, every: int = 5, max_png: int = 8, worst: int = 3) -> tuple[dict, list]:
     """The rendering protocol (README, "Evaluation protocol").
 
-    After the run, the final map is rendered at the estimated pose of every ``every``-th
+    After the run, the final map is rendered (with the frame's rolling shutter where the map
+    models it: ``SlamResult.render_frame``) at the estimated pose of every ``every``-th
     frame that is not a keyframe (MonoGS's protocol: views the map was not fitted to) and
     at every keyframe (at its mapping-refined pose: views it was fitted to), PSNR over the
     pixels with a valid input colour, SSIM, LPIPS. Map error and pose error are seen apart:
@@ -159,6 +160,10 @@ def render_metrics(result, seq, out: Path, every: int = 5, max_png: int = 8, wor
             v = [e[k] for e in es if e[k] is not None]
             m[f"{k}{suffix}"] = float(np.mean(v)) if v else None
     m["worst_frames"] = [e["frame"] for e in nonkf[:worst]]
+    # the readout the evaluation renders modelled (0: each frame rendered at one pose)
+    cfg = result.config
+    m["render_rolling_shutter"] = (float(cfg.track_rolling_shutter) if cfg is not None and cfg.map_rolling_shutter
+                                   else 0.0)
     if m["lpips"] is None:
         m["lpips_note"] = lp.reason
     return m, per_frame

@@ -280,6 +280,7 @@ def test_video_cli_end_to_end(clip, tmp_path, monkeypatch, shared_dir):
     assert m["frames"] == n and m["intrinsics"]["source"].startswith("calibration") and not m["intrinsics_guess"]
     assert "ate_sim3_all_cm" not in m  # no ground truth in a video
     assert m["psnr"] is not None and m["psnr"] > 12  # a render of the map, not noise (15.4 dB measured)
+    assert m["render_rolling_shutter"] == 0.0  # a video of an unknown camera: a global shutter
     est = read_tum_trajectory(tmp_path / "trajectory.txt")
     np.testing.assert_allclose(est.timestamps, np.arange(n) / 30.0, atol=1e-6)
     # The video's frame i is TUM frame i: put the TUM timestamps back and compare.
