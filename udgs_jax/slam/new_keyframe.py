@@ -33,6 +33,9 @@ from udgs_jax.slam.state import (
 )
 
 log = logging.getLogger(__name__)
+# one compilation; eagerly, each of its ~30 small ops compiled on its own (measured: +65
+# compilations, +8 s of a fr3_teddy run)
+se3_log_jit = jax.jit(se3_log)
 
 
 def add_keyframe(state: SlamState, host: HostState, fd: FrameData, depth: jnp.ndarray, frame_idx: int,
@@ -144,7 +147,7 @@ def store_keyframe(state: SlamState, slot: int, fd: FrameData, depth: jnp.ndarra
         exposure=kfs.exposure.at[slot].set(state.exposure),
         used=kfs.used.at[slot].set(True),
         frame_index=kfs.frame_index.at[slot].set(frame_idx),
-        motion=kfs.motion.at[slot].set(se3_log(state.velocity)),
+        motion=kfs.motion.at[slot].set(se3_log_jit(state.velocity)),
     )
     return state.replace(kfs=kfs, latest_kf=jnp.asarray(slot, jnp.int32)), grown
 

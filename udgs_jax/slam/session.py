@@ -31,14 +31,14 @@ import numpy as np
 
 from udgs_jax import gaussians as G
 from udgs_jax.data.tum import Frame
-from udgs_jax.geometry import Camera, interpolate_pose_np, se3_log
+from udgs_jax.geometry import Camera, interpolate_pose_np
 from udgs_jax.seeding import insertion_mask
 from udgs_jax.slam import keyframes as KF
 from udgs_jax.slam.config import SlamConfig
 from udgs_jax.slam.host import LOST, OK, RELOCALISED, HostState
 from udgs_jax.slam.inputs import SlamError, check_frame, frame_name, prepare_frame
 from udgs_jax.slam.mapping import map_step, refine_step, shutter_twist
-from udgs_jax.slam.new_keyframe import add_keyframe, multiview_depth, resweep_keyframe
+from udgs_jax.slam.new_keyframe import se3_log_jit, add_keyframe, multiview_depth, resweep_keyframe
 from udgs_jax.slam.relocalise import relocalise, tracked_agreement
 from udgs_jax.slam.state import FrameData, SlamState, init_state
 from udgs_jax.slam.tracking import TrackInfo, render_view, track_step
@@ -125,7 +125,7 @@ class SlamResult:
         if i == 0 or not (self.posed[i] and self.posed[i - 1]):
             return np.zeros(6)
         rel = inv_pose(self.poses_c2w[i]) @ self.poses_c2w[i - 1]
-        return cfg.track_rolling_shutter * np.asarray(se3_log(jnp.asarray(rel, jnp.float32)), np.float64)
+        return cfg.track_rolling_shutter * np.asarray(se3_log_jit(jnp.asarray(rel, jnp.float32)), np.float64)
 
     def render_frame(self, i: int):
         """The final map rendered as frame ``i`` was seen: at its pose, with its shutter."""
