@@ -161,9 +161,7 @@ def render_metrics(result, seq, out: Path, every: int = 5, max_png: int = 8, wor
             m[f"{k}{suffix}"] = float(np.mean(v)) if v else None
     m["worst_frames"] = [e["frame"] for e in nonkf[:worst]]
     # the readout the evaluation renders modelled (0: each frame rendered at one pose)
-    cfg = result.config
-    m["render_rolling_shutter"] = (float(cfg.track_rolling_shutter) if cfg is not None and cfg.map_rolling_shutter
-                                   else 0.0)
+    m["render_rolling_shutter"] = 0.0 if result.config is None else result.config.map_readout
     if m["lpips"] is None:
         m["lpips_note"] = lp.reason
     return m, per_frame

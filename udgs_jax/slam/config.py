@@ -333,6 +333,12 @@ class SlamConfig:
         """The photometric weight of Eq. 10 in tracking (``track_lambda_color``, else ``lambda_color``)."""
         return self.lambda_color if self.track_lambda_color < 0 else self.track_lambda_color
 
+    @property
+    def map_readout(self) -> float:
+        """The rolling-shutter readout the map models (``track_rolling_shutter`` with
+        ``map_rolling_shutter``), 0 for a global-shutter map."""
+        return float(self.track_rolling_shutter) if self.map_rolling_shutter else 0.0
+
     def replace(self, **kw: Any) -> "SlamConfig":
         return dataclasses.replace(self, **kw)
 

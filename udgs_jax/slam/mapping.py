@@ -30,9 +30,7 @@ from udgs_jax.splatting import render
 def shutter_twist(kfs, k, cfg: SlamConfig):
     """``render``'s ``rs_twist`` for keyframe ``k`` ([6]: the readout times its motion), or
     None for a global-shutter map (``map_rolling_shutter`` off or no readout)."""
-    if not cfg.map_rolling_shutter or cfg.track_rolling_shutter == 0:
-        return None
-    return cfg.track_rolling_shutter * kfs.motion[k]
+    return None if cfg.map_readout == 0 else cfg.map_readout * kfs.motion[k]
 
 
 def window_sets(state: SlamState, key, n_random_past: int):

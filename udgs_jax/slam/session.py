@@ -118,14 +118,14 @@ class SlamResult:
         global-shutter, ``map_rolling_shutter`` off): a keyframe's stored one, else the
         readout times ``log(T_i T_{i-1}^-1)`` of the final poses (0 where one is missing)."""
         cfg = self.config
-        if cfg is None or not cfg.map_rolling_shutter or cfg.track_rolling_shutter == 0:
+        if cfg is None or cfg.map_readout == 0:
             return None
         if i in self.kf_frames:
             return np.asarray(shutter_twist(self.state.kfs, self.kf_frames.index(i), cfg), np.float64)
         if i == 0 or not (self.posed[i] and self.posed[i - 1]):
             return np.zeros(6)
         rel = inv_pose(self.poses_c2w[i]) @ self.poses_c2w[i - 1]
-        return cfg.track_rolling_shutter * np.asarray(se3_log_jit(jnp.asarray(rel, jnp.float32)), np.float64)
+        return cfg.map_readout * np.asarray(se3_log_jit(jnp.asarray(rel, jnp.float32)), np.float64)
 
     def render_frame(self, i: int):
         """The final map rendered as frame ``i`` was seen: at its pose, with its shutter."""

@@ -287,18 +287,23 @@ def rolling_shutter(images, d_images, xi: jnp.ndarray, readout: float):
     with the pose, the tangents ``(1 + kappa) d_images``.
     """
     H = images[0].shape[0]
-    kappa = readout * ((jnp.arange(H, dtype=images[0].dtype) + 0.5) / H - 0.5)
-    k = lambda x, lead: kappa.reshape((1,) * lead + (H,) + (1,) * (x.ndim - lead - 1))  # noqa: E731
+    kappa = row_kappa(H, readout, images[0].dtype)
     xi = xi.astype(images[0].dtype)
-    shifted = tuple(im + k(im, 0) * jnp.tensordot(xi, d, 1) for im, d in zip(images, d_images))
+    shifted = tuple(im + kappa.reshape((H,) + (1,) * (im.ndim - 1)) * jnp.tensordot(xi, d, 1)
+                    for im, d in zip(images, d_images))
     return shifted, shutter_tangents(d_images, readout)
+
+
+def row_kappa(H: int, readout: float, dtype) -> jnp.ndarray:
+    """``[H]`` ``kappa(v) = readout ((v + 1/2) / H - 1/2)``: row ``v``'s share of the motion."""
+    return readout * ((jnp.arange(H, dtype=dtype) + 0.5) / H - 0.5)
 
 
 def shutter_tangents(d_images, readout: float):
     """Pose tangents ``[6, H, ...]`` of a rolling-shutter render whose twist
     ``readout log(T T_prev^-1)`` moves with ``T``: row ``v`` by ``1 + kappa(v)``."""
     H = d_images[0].shape[1]
-    kappa = readout * ((jnp.arange(H, dtype=d_images[0].dtype) + 0.5) / H - 0.5)
+    kappa = row_kappa(H, readout, d_images[0].dtype)
     return tuple(d * (1.0 + kappa.reshape((1, H) + (1,) * (d.ndim - 2))) for d in d_images)
 
 
@@ -361,7 +366,7 @@ def gn_system(gs, cam: Camera, T: jnp.ndarray, exposure: jnp.ndarray, fr: FrameD
     Gaussian at its row's pose, :func:`linearize_pose` with ``rs_twist``), else the image's
     first-order one (:func:`rolling_shutter`)."""
     R = cfg.track_rolling_shutter
-    if R != 0 and T_prev is not None and cfg.map_rolling_shutter:
+    if cfg.map_readout != 0 and T_prev is not None:
         # the map's own model (each splat at its row's pose), exact at any shift; the image
         # model's first-order Taylor step goes wrong at shifts of a few pixels
         images, d_images = linearize_pose(gs, cam, T, low_pass, R * se3_log(T @ pose_inverse(T_prev)))
@@ -580,8 +585,8 @@ def track_step(state: SlamState, frame: FrameData, cam: Camera, cfg: SlamConfig)
     T = orthonormalize(T)
     # the render insertion and the tracking check compare with this frame: its own shutter
     tw = None
-    if cfg.map_rolling_shutter and cfg.track_rolling_shutter != 0:
-        tw = cfg.track_rolling_shutter * se3_log(T @ pose_inverse(orthonormalize(T_prev)))
+    if cfg.map_readout != 0:
+        tw = cfg.map_readout * se3_log(T @ pose_inverse(orthonormalize(T_prev)))
     out = render(*gs, cam, T, rs_twist=tw)
     visible = out.visible & g.active
     ok = jnp.all(jnp.isfinite(T)) & jnp.isfinite(loss) & (loss < cfg.max_track_loss)
