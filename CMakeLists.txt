@@ -45,6 +45,23 @@ target_compile_options(_iqr_cpu PRIVATE -O2 -Wall)
 set_target_properties(_iqr_cpu PROPERTIES LIBRARY_OUTPUT_DIRECTORY "${CMAKE_CURRENT_SOURCE_DIR}/udgs_jax/depth")
 install(TARGETS _iqr_cpu LIBRARY DESTINATION udgs_jax/depth)
 
+# The stack of per-Gaussian components, a fusion boundary for XLA (udgs_jax/splatting/components.py).
+python_add_library(_stack_cpu MODULE WITH_SOABI ffi/stack_cpu.cc)
+target_include_directories(_stack_cpu PRIVATE "${XLA_FFI_INCLUDE_DIR}")
+target_compile_options(_stack_cpu PRIVATE -O2 -Wall)
+set_target_properties(_stack_cpu PROPERTIES LIBRARY_OUTPUT_DIRECTORY "${CMAKE_CURRENT_SOURCE_DIR}/udgs_jax/splatting")
+install(TARGETS _stack_cpu LIBRARY DESTINATION udgs_jax/splatting)
+
+# Separable window sums for the SSIM of the mapping loss (udgs_jax/slam/blur.py).
+python_add_library(_blur_cpu MODULE WITH_SOABI ffi/blur_cpu.cc)
+target_include_directories(_blur_cpu PRIVATE "${XLA_FFI_INCLUDE_DIR}")
+target_compile_options(_blur_cpu PRIVATE -O3 -fno-math-errno -fno-trapping-math -Wall)
+if(UDGS_NATIVE)
+  target_compile_options(_blur_cpu PRIVATE -march=native)
+endif()
+set_target_properties(_blur_cpu PROPERTIES LIBRARY_OUTPUT_DIRECTORY "${CMAKE_CURRENT_SOURCE_DIR}/udgs_jax/slam")
+install(TARGETS _blur_cpu LIBRARY DESTINATION udgs_jax/slam)
+
 # ---------------------------------------------------------------------------------------
 # CUDA rasterizer (ffi/rasterize_cuda.cu): built when nvcc is found, registered by
 # udgs_jax/splatting/rasterize.py for the "CUDA" platform under the same FFI target names.

@@ -19,6 +19,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from udgs_jax.slam.blur import window_sum
+
 
 
 def scharr_magnitude(grey: jnp.ndarray) -> jnp.ndarray:
@@ -139,28 +141,16 @@ def _gaussian_window(size: int = 11, sigma: float = 1.5) -> np.ndarray:
     return (g / g.sum()).astype(np.float32)
 
 
-def _band(n: int, g: np.ndarray) -> np.ndarray:
-    """``[n - k + 1, n]`` matrix whose rows are the 'valid' positions of the window ``g``."""
-    k = len(g)
-    m = np.zeros((n - k + 1, n), np.float32)
-    for i in range(n - k + 1):
-        m[i, i:i + k] = g
-    return m
-
-
 def ssim_map(img: jnp.ndarray, ref: jnp.ndarray, win: int = 11, sigma: float = 1.5) -> jnp.ndarray:
     """SSIM map ``[H - win + 1, W - win + 1, C]`` of ``[H, W, C]`` images in [0, 1]: the same
     statistics as :func:`udgs_jax.eval.ssim` (Gaussian window, population covariance).
 
-    The five local moments are blurred together as two banded matrix products (one per
-    image axis): on XLA's CPU backend these run forward and backward 5-10x faster than
-    shifted slices or a depthwise convolution, and a mapping loss evaluates this hundreds
-    of times a run."""
+    The five local moments are blurred together in one separable window sum
+    (:func:`udgs_jax.slam.blur.window_sum`: a kernel on the CPU, banded matrix products
+    elsewhere); a mapping loss evaluates this hundreds of times a run."""
     H, W, C = img.shape
-    g = _gaussian_window(win, sigma)
-    bh, bw = jnp.asarray(_band(H, g), img.dtype), jnp.asarray(_band(W, g), img.dtype)
     x = jnp.concatenate([img, ref, img * img, ref * ref, img * ref], -1)  # [H, W, 5C]
-    x = jnp.einsum("jw,iwc->ijc", bw, jnp.einsum("ih,hwc->iwc", bh, x))
+    x = window_sum(x, _gaussian_window(win, sigma))
     mu_x, mu_y, exx, eyy, exy = (x[..., i * C:(i + 1) * C] for i in range(5))
     c1, c2 = 0.01**2, 0.03**2
     sxx, syy, sxy = exx - mu_x**2, eyy - mu_y**2, exy - mu_x * mu_y

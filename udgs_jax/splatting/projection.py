@@ -27,6 +27,7 @@ import jax.numpy as jnp
 
 from udgs_jax._pytree import pytree_dataclass
 from udgs_jax.geometry import Camera, quat_to_rotmat
+from udgs_jax.splatting.components import stack, unstack
 
 TILE_SIZE = 16
 NEAR_PLANE = 0.01
@@ -93,12 +94,12 @@ def shutter_means(means: jnp.ndarray, cam: Camera, T_cw: jnp.ndarray, rs_twist: 
     # per component ([N] loops; XLA's CPU code for a minor axis of 3 is several times slower)
     tw = jnp.asarray(rs_twist, means.dtype)
     R, t = T_cw[:3, :3], T_cw[:3, 3]
-    m = [means[:, i] for i in range(3)]
+    m = unstack(means)
     x, y, z = (R[i, 0] * m[0] + R[i, 1] * m[1] + R[i, 2] * m[2] + t[i] for i in range(3))
     kappa = jnp.clip((cam.fy * y / jnp.where(z > NEAR_PLANE, z, 1.0) + cam.cy + 0.5) / cam.height - 0.5, -0.5, 0.5)
     d = (kappa * (tw[0] + tw[4] * z - tw[5] * y), kappa * (tw[1] + tw[5] * x - tw[3] * z),
          kappa * (tw[2] + tw[3] * y - tw[4] * x))
-    return jnp.stack([m[j] + R[0, j] * d[0] + R[1, j] * d[1] + R[2, j] * d[2] for j in range(3)], -1)
+    return stack([m[j] + R[0, j] * d[0] + R[1, j] * d[1] + R[2, j] * d[2] for j in range(3)])
 
 
 def _camera_points(means, scales, quats, opacities, T_cw):
@@ -118,9 +119,9 @@ def _camera_points(means, scales, quats, opacities, T_cw):
     slower (experiments/results/speed.md, "A regression found and fixed").
     """
     pc = means @ T_cw[:3, :3].T + T_cw[:3, 3]
-    px, py, pz = pc[:, 0], pc[:, 1], pc[:, 2]
-    s0, s1, s2 = scales[:, 0], scales[:, 1], scales[:, 2]
-    qw, qx, qy, qz = quats[:, 0], quats[:, 1], quats[:, 2], quats[:, 3]
+    px, py, pz = unstack(pc)
+    s0, s1, s2 = unstack(scales)
+    qw, qx, qy, qz = unstack(quats)
     finite = functools.reduce(jnp.logical_and, [jnp.isfinite(v) for v in (px, py, pz, s0, s1, s2, qw, qx, qy, qz,
                                                                             opacities)])
     in_front = finite & (pz > NEAR_PLANE)
@@ -208,11 +209,11 @@ def project(
     det = a * c - b * b
     ok = in_front & (det > 0)
     safe_det = jnp.where(ok, det, 1.0)
-    conics = jnp.stack([c / safe_det, -b / safe_det, a / safe_det], -1)
+    conics = stack([c / safe_det, -b / safe_det, a / safe_det])
 
     u = cam.fx * x * inv_z + cam.cx
     v = cam.fy * y * inv_z + cam.cy
-    means2d = jnp.stack([u, v], -1)
+    means2d = stack([u, v])
 
     # Radius and tiles carry no gradient (integers, as in every 3DGS rasterizer).
     a_, c_, det_ = (jax.lax.stop_gradient(q) for q in (a, c, safe_det))
@@ -228,7 +229,7 @@ def project(
     y0 = jnp.clip(jnp.floor((v_ - radius) / TILE_SIZE), 0, tiles_y)
     y1 = jnp.clip(jnp.floor((v_ + radius + TILE_SIZE - 1) / TILE_SIZE), 0, tiles_y)
     ok = ok & (x1 > x0) & (y1 > y0) & jnp.isfinite(radius)
-    rects = jnp.where(ok[:, None], jnp.stack([x0, y0, x1, y1], -1), 0).astype(jnp.int32)
+    rects = stack([jnp.where(ok, q, 0).astype(jnp.int32) for q in (x0, y0, x1, y1)])
     radii = jnp.where(ok, radius, 0).astype(jnp.int32)
     return Projected(means2d=means2d, conics=conics, depths=z, radii=radii, rects=rects)
 
@@ -329,6 +330,6 @@ def project_pose_tangents(
     sd = jnp.where(ok, det, 1.0)
     dsd = jnp.where(ok[None, :], da * c + a * dc - 2.0 * b * db, 0.0)
     inv_sd2 = 1.0 / (sd * sd)
-    d_conics = jnp.stack([dc / sd - c * dsd * inv_sd2, -db / sd + b * dsd * inv_sd2, da / sd - a * dsd * inv_sd2], -1)
-    d_means2d = jnp.stack([cam.fx * dqx, cam.fy * dqy], -1)
+    d_conics = stack([dc / sd - c * dsd * inv_sd2, -db / sd + b * dsd * inv_sd2, da / sd - a * dsd * inv_sd2])
+    d_means2d = stack([cam.fx * dqx, cam.fy * dqy])
     return proj, (d_means2d, d_conics, dz)

@@ -1,0 +1,144 @@
+// Separable 'valid' window sums for the SSIM of the mapping loss (udgs_jax/slam/blur.py), CPU.
+//
+// udgs_window_sum(x [..., H, W, C]; taps g [k], adjoint=false) -> y [..., H-k+1, W-k+1, C]
+//   y[i, j, c] = sum_a sum_b g[a] g[b] x[i + a, j + b, c]
+// and with adjoint=true its transpose, [..., H', W', C] -> [..., H'+k-1, W'+k-1, C]
+//   x[h, w, c] = sum_{i, j} g[h - i] g[w - j] y[i, j, c]   (g zero outside [0, k)).
+//
+// Both are two passes of k multiply-adds per element along rows then columns. Every inner
+// loop runs over a contiguous (column, channel) row, which the compiler vectorises. The
+// pure-JAX version (two banded matrix products, losses.py) does about H/k times more
+// arithmetic; on XLA's CPU backend it took 13.5 ms of forward and backward per 320x240
+// view. The tests hold this kernel to it.
+//
+// Its own Python module (_blur_cpu): the rasterizer's FFI version does not change with it.
+#include <Python.h>
+
+#include <cstdint>
+#include <cstring>
+#include <vector>
+
+#include "xla/ffi/api/ffi.h"
+
+namespace ffi = xla::ffi;
+
+namespace {
+
+// One image: x [H, W, C] -> y [H-k+1, W-k+1, C].
+template <typename T>
+void Valid(const T* x, T* y, const std::vector<T>& g, int64_t H, int64_t W, int64_t C, std::vector<T>& tmp) {
+  const int64_t k = static_cast<int64_t>(g.size()), Ho = H - k + 1, Wo = W - k + 1, row = W * C, orow = Wo * C;
+  tmp.assign(static_cast<size_t>(Ho * row), T(0));
+  for (int64_t i = 0; i < Ho; ++i) {  // along the rows: t[i] = sum_a g[a] x[i + a]
+    T* t = tmp.data() + i * row;
+    for (int64_t a = 0; a < k; ++a) {
+      const T ga = g[a];
+      const T* xr = x + (i + a) * row;
+      for (int64_t q = 0; q < row; ++q) t[q] += ga * xr[q];
+    }
+  }
+  for (int64_t i = 0; i < Ho; ++i) {  // along the columns: y[i, q] = sum_b g[b] t[i, q + b C]
+    const T* t = tmp.data() + i * row;
+    T* yr = y + i * orow;
+    for (int64_t q = 0; q < orow; ++q) yr[q] = T(0);
+    for (int64_t b = 0; b < k; ++b) {
+      const T gb = g[b];
+      const T* tb = t + b * C;
+      for (int64_t q = 0; q < orow; ++q) yr[q] += gb * tb[q];
+    }
+  }
+}
+
+// The transpose: y [Ho, Wo, C] -> x [Ho+k-1, Wo+k-1, C].
+template <typename T>
+void Adjoint(const T* y, T* x, const std::vector<T>& g, int64_t Ho, int64_t Wo, int64_t C, std::vector<T>& tmp) {
+  const int64_t k = static_cast<int64_t>(g.size()), H = Ho + k - 1, W = Wo + k - 1, row = W * C, orow = Wo * C;
+  tmp.assign(static_cast<size_t>(Ho * row), T(0));
+  for (int64_t i = 0; i < Ho; ++i) {  // columns: s[i, q + b C] += g[b] y[i, q]
+    T* s = tmp.data() + i * row;
+    const T* yr = y + i * orow;
+    for (int64_t b = 0; b < k; ++b) {
+      const T gb = g[b];
+      T* sb = s + b * C;
+      for (int64_t q = 0; q < orow; ++q) sb[q] += gb * yr[q];
+    }
+  }
+  std::memset(x, 0, sizeof(T) * static_cast<size_t>(H * row));
+  for (int64_t i = 0; i < Ho; ++i) {  // rows: x[i + a] += g[a] s[i]
+    const T* s = tmp.data() + i * row;
+    for (int64_t a = 0; a < k; ++a) {
+      const T ga = g[a];
+      T* xr = x + (i + a) * row;
+      for (int64_t q = 0; q < row; ++q) xr[q] += ga * s[q];
+    }
+  }
+}
+
+template <typename T>
+ffi::Error Run(ffi::AnyBuffer in, ffi::Span<const double> taps, bool adjoint, ffi::Result<ffi::AnyBuffer> out) {
+  auto d = in.dimensions();
+  const int64_t k = static_cast<int64_t>(taps.size());
+  if (d.size() < 3 || k < 1) return ffi::Error::InvalidArgument("udgs_window_sum: x [..., H, W, C] and k >= 1 taps");
+  const int64_t H = d[d.size() - 3], W = d[d.size() - 2], C = d[d.size() - 1];
+  int64_t batch = 1;
+  for (size_t i = 0; i + 3 < d.size(); ++i) batch *= d[i];
+  const int64_t Ho = adjoint ? H + k - 1 : H - k + 1, Wo = adjoint ? W + k - 1 : W - k + 1;
+  if (Ho < 0 || Wo < 0) return ffi::Error::InvalidArgument("udgs_window_sum: image smaller than the window");
+  if (out->element_count() != static_cast<size_t>(batch * Ho * Wo * C) || out->element_type() != in.element_type())
+    return ffi::Error::InvalidArgument("udgs_window_sum: out has the wrong size or dtype");
+  std::vector<T> g(taps.begin(), taps.end()), tmp;
+  const T* x = in.typed_data<T>();
+  T* y = out->typed_data<T>();
+  for (int64_t n = 0; n < batch; ++n) {
+    if (H * W * C == 0 || Ho * Wo * C == 0) {
+      std::memset(y + n * Ho * Wo * C, 0, sizeof(T) * static_cast<size_t>(Ho * Wo * C));
+    } else if (adjoint) {
+      Adjoint(x + n * H * W * C, y + n * Ho * Wo * C, g, H, W, C, tmp);
+    } else {
+      Valid(x + n * H * W * C, y + n * Ho * Wo * C, g, H, W, C, tmp);
+    }
+  }
+  return ffi::Error::Success();
+}
+
+ffi::Error WindowSumImpl(ffi::AnyBuffer x, ffi::Result<ffi::AnyBuffer> out, ffi::Span<const double> taps, bool adjoint) {
+  if (x.element_type() == ffi::F32) return Run<float>(x, taps, adjoint, out);
+  if (x.element_type() == ffi::F64) return Run<double>(x, taps, adjoint, out);
+  return ffi::Error::InvalidArgument("udgs_window_sum supports float32 and float64");
+}
+
+}  // namespace
+
+XLA_FFI_DEFINE_HANDLER_SYMBOL(UdgsWindowSumCpu, WindowSumImpl,
+                              ffi::Ffi::Bind()
+                                  .Arg<ffi::AnyBuffer>()
+                                  .Ret<ffi::AnyBuffer>()
+                                  .Attr<ffi::Span<const double>>("taps")
+                                  .Attr<bool>("adjoint"));
+
+namespace {
+
+PyObject* Registrations(PyObject*, PyObject*) {
+  PyObject* d = PyDict_New();
+  if (!d) return nullptr;
+  PyObject* cap = PyCapsule_New(reinterpret_cast<void*>(&UdgsWindowSumCpu), nullptr, nullptr);
+  if (!cap || PyDict_SetItemString(d, "udgs_window_sum", cap) < 0) {
+    Py_XDECREF(cap);
+    Py_DECREF(d);
+    return nullptr;
+  }
+  Py_DECREF(cap);
+  return d;
+}
+
+PyMethodDef kMethods[] = {
+    {"registrations", Registrations, METH_NOARGS, "FFI target name -> PyCapsule (CPU handlers)."},
+    {nullptr, nullptr, 0, nullptr},
+};
+
+PyModuleDef kModule = {PyModuleDef_HEAD_INIT, "_blur_cpu", "udgs-jax separable window sums for SSIM (XLA FFI).", -1,
+                       kMethods};
+
+}  // namespace
+
+PyMODINIT_FUNC PyInit__blur_cpu() { return PyModule_Create(&kModule); }
