@@ -54,13 +54,39 @@ def window_sets(state: SlamState, key, n_random_past: int):
 
 
 @functools.partial(jax.jit, static_argnames=("cam", "cfg"))
-def map_step(state: SlamState, n_iters, cam: Camera, cfg: SlamConfig) -> tuple[SlamState, jnp.ndarray]:
-    """Run ``n_iters`` mapping iterations; returns ``(state, last loss)``."""
+def map_step(state: SlamState, n_iters, cam: Camera, cfg: SlamConfig, closing=False) -> tuple[SlamState, jnp.ndarray]:
+    """Run ``n_iters`` mapping iterations; returns ``(state, last loss)``.
+
+    ``closing`` (traced bool): the closing refinement instead (:func:`refine_step`). Both
+    are one compiled program, the differences (which views, which poses move, the
+    keyframe optimiser's fresh state and decaying rate) selected at run time: a second
+    program cost about 4 s of compilation per run (experiments/results/speed.md).
+    """
+    closing = jnp.asarray(closing, bool)
     key, k_win, k_it = jax.random.split(state.key, 3)
+    kfs = state.kfs
+    K = kfs.capacity
     views, pose_mask, in_win = window_sets(state, k_win, cfg.n_random_past)
-    state, loss = _iterate(state, n_iters, cam, cfg, key, k_it, views, pose_mask, in_win, cfg.map_latest_view)
+    if not cfg.optimize_kf_poses:
+        pose_mask = jnp.zeros_like(pose_mask)
+    # the closing refinement: views drawn from all keyframes; with final_refine_poses every
+    # pose but the first (gauge) moves, from a fresh optimiser state at a decaying rate
+    L = max(K, views.shape[0])
+    pad = lambda v: jnp.full((L,), -1, jnp.int32).at[:v.shape[0]].set(v)  # noqa: E731  (-1: no view)
+    all_views = jnp.where(kfs.used, jnp.arange(K, dtype=jnp.int32), -1)
+    first = jnp.argmin(jnp.where(kfs.used, kfs.frame_index, jnp.iinfo(jnp.int32).max))
+    bundle = kfs.used & (jnp.arange(K) != first) if cfg.final_refine_poses else jnp.zeros((K,), bool)
+    views = jnp.where(closing, pad(all_views), pad(views))
+    pose_mask = jnp.where(closing, bundle, pose_mask)
+    in_win = in_win & ~closing
+    kf_decay = jnp.where(closing & cfg.final_refine_poses, cfg.final_refine_iters, 0)
+    if cfg.final_refine_poses:
+        fresh = kf_optimizer(cfg).init(kf_params(kfs))
+        state = state.replace(kf_opt=jax.tree.map(lambda a, b: jnp.where(closing, a, b), fresh, state.kf_opt))
+    state, loss = _iterate(state, n_iters, cam, cfg, key, k_it, views, pose_mask, in_win,
+                           cfg.map_latest_view & ~closing, kf_decay)
     if cfg.kf_depth_fuse:
-        state = fuse_previous_keyframe(state, cam, cfg)
+        state = fuse_previous_keyframe(state, cam, cfg, ~closing)
     return state, loss
 
 
@@ -81,7 +107,7 @@ def fused_depth(out_all, out_other, depth, valid, weight: float, gate: float):
     return jnp.where(valid, (depth + w * d_map) / (1.0 + w), depth), w
 
 
-def fuse_previous_keyframe(state: SlamState, cam: Camera, cfg: SlamConfig) -> SlamState:
+def fuse_previous_keyframe(state: SlamState, cam: Camera, cfg: SlamConfig, enabled=True) -> SlamState:
     """``kf_depth_fuse``: once the keyframe after it has been mapped, keyframe ``latest - 1``
     gets :func:`fused_depth` as its depth target (once; ``kfs.fused`` marks it). By then
     the map around it has been fitted to both keyframes and their window, so its depth
@@ -90,7 +116,7 @@ def fuse_previous_keyframe(state: SlamState, cam: Camera, cfg: SlamConfig) -> Sl
     kfs = state.kfs
     j = state.latest_kf - 1
     jj = jnp.maximum(j, 0)
-    todo = (j >= 0) & ~kfs.fused[jj]
+    todo = (j >= 0) & ~kfs.fused[jj] & enabled
 
     def fuse(kfs):
         gs = activate(state.gmap)
@@ -104,43 +130,32 @@ def fuse_previous_keyframe(state: SlamState, cam: Camera, cfg: SlamConfig) -> Sl
     return state.replace(kfs=jax.lax.cond(todo, fuse, lambda k: k, kfs))
 
 
-@functools.partial(jax.jit, static_argnames=("cam", "cfg"))
 def refine_step(state: SlamState, n_iters, cam: Camera, cfg: SlamConfig) -> tuple[SlamState, jnp.ndarray]:
-    """Final map refinement: ``n_iters`` iterations over views drawn from *all* keyframes.
+    """Final map refinement: ``n_iters`` iterations over views drawn from *all* keyframes
+    (:func:`map_step` with ``closing``: the same compiled program).
 
     By default only the Gaussians move (poses and exposures stay as mapped), as in MonoGS's
     closing colour refinement; it sharpens the map for rendering after tracking has
     finished. With ``final_refine_poses`` every keyframe pose but the first (gauge) is
-    refined with it, from a fresh optimiser state whose rates fall linearly to zero over the
-    refinement: a photometric bundle adjustment over the whole map, which can take out
-    drift that the local window could not.
+    refined with it, from a fresh optimiser state whose rates fall linearly to zero over
+    ``final_refine_iters``: a photometric bundle adjustment over the whole map, which can
+    take out drift that the local window could not.
     """
-    key, k_it = jax.random.split(state.key)
-    kfs = state.kfs
-    K = kfs.capacity
-    views = jnp.where(kfs.used, jnp.arange(K, dtype=jnp.int32), -1)
-    none = jnp.zeros((K,), bool)
-    if not cfg.final_refine_poses:
-        return _iterate(state, n_iters, cam, cfg, key, k_it, views, none, none, False)
-    first = jnp.argmin(jnp.where(kfs.used, kfs.frame_index, jnp.iinfo(jnp.int32).max))
-    pose_mask = kfs.used & (jnp.arange(K) != first)
-    kopt = kf_optimizer(cfg, decay_steps=cfg.final_refine_iters)
-    state = state.replace(kf_opt=kopt.init(kf_params(kfs)))
-    return _iterate(state, n_iters, cam, cfg, key, k_it, views, pose_mask, none, False, kopt=kopt)
+    return map_step(state, n_iters, cam, cfg, True)  # positional, as the session passes False: one cache entry
 
 
-def _iterate(state, n_iters, cam, cfg, key, k_it, views, pose_mask, in_win, force_latest, kopt=None):
-    """``kopt``: the keyframe optimiser of the closing bundle adjustment (its poses move
-    whatever ``optimize_kf_poses`` says); None: mapping's."""
+def _iterate(state, n_iters, cam, cfg, key, k_it, views, pose_mask, in_win, force_latest, kf_decay):
+    """``views [L]`` (-1: none) to draw from; ``pose_mask [K]``: the poses that move;
+    ``in_win [K]``: the window (its exposures move, but the oldest's); ``force_latest``
+    (bool): the newest keyframe is always the first view; ``kf_decay`` (int): > 0, the
+    keyframe optimiser's rates fall linearly to zero over that many iterations (from a
+    fresh state, ``optax.linear_schedule``'s numbers; Adam's step is linear in its rate)."""
     view_ok = views >= 0
     kfs = state.kfs
     g = state.gmap
     active = g.active
-    refine_poses = kopt is not None
-    gopt, kopt = gauss_optimizer(cfg), kopt or kf_optimizer(cfg)
+    gopt, kopt = gauss_optimizer(cfg), kf_optimizer(cfg)
     V = max(1, cfg.map_views_per_iter)
-    if not (cfg.optimize_kf_poses or refine_poses):
-        pose_mask = jnp.zeros_like(pose_mask)
 
     def loss_fn(gp, kp, picks, offsets):
         gm = activate(g.with_params(gp))
@@ -174,8 +189,7 @@ def _iterate(state, n_iters, cam, cfg, key, k_it, views, pose_mask, in_win, forc
         gp, kp, go, ko, _, gsum, gcnt = c
         ki = jax.random.fold_in(k_it, i)
         picks = views[jax.random.categorical(ki, logits, shape=(V,))]
-        if force_latest:
-            picks = picks.at[0].set(latest)
+        picks = picks.at[0].set(jnp.where(force_latest, latest, picks[0]))
         (loss, seen), (gg, kg, go2d) = grad_fn(gp, kp, picks, jnp.zeros((V, C, 2), jnp.float32))
         # per-view gradient of that view's own loss (the total averages V views)
         g2d = jnp.linalg.norm(jnp.where(jnp.isfinite(go2d), go2d, 0.0) * (V * ndc), axis=-1)  # [V, C]
@@ -188,7 +202,9 @@ def _iterate(state, n_iters, cam, cfg, key, k_it, views, pose_mask, in_win, forc
         gu, go = gopt.update(gg, go, gp)
         gu = {k: u * (m_act if u.ndim == 1 else m_act[:, None]) for k, u in gu.items()}
         ku, ko = kopt.update(kg, ko, kp)
-        ku = {"rho": ku["rho"] * m_pose, "theta": ku["theta"] * m_pose, "exposure": ku["exposure"] * m_exp}
+        rate = jnp.where(kf_decay > 0, jnp.clip(1.0 - i / jnp.maximum(kf_decay, 1), 0.0, 1.0), 1.0)
+        ku = {"rho": ku["rho"] * (rate * m_pose), "theta": ku["theta"] * (rate * m_pose),
+              "exposure": ku["exposure"] * (rate * m_exp)}
         gp = optax.apply_updates(gp, gu)
         if cfg.map_project_colors:
             # projected gradient: a colour pushed past [0, 1] would sit where the activation's

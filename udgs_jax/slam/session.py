@@ -197,7 +197,7 @@ def _first_frame(ss: Session, frame: Frame, fd: FrameData, times: dict):
     state, host, edits = add_keyframe(state, ss.host, fd, fd.depth, 0, T0, None, None, cam, cfg)
     times["host"] += time.perf_counter() - t0
     t0 = time.perf_counter()
-    state, mloss = map_step(state, cfg.init_iters, cam, cfg)
+    state, mloss = map_step(state, cfg.init_iters, cam, cfg, False)  # closing given: refine_step shares the cache entry
     jax.block_until_ready(state)
     times["map"] += time.perf_counter() - t0
     info_d = {"frame": 0, "has_depth": bool(np.asarray(fd.depth_valid).any()), "tracking": OK, "keyframe": True, "new": edits["new"],
@@ -265,7 +265,7 @@ def _next_frame(ss: Session, frame: Frame, fd: FrameData, times: dict, t0: float
         info_d["new"] = edits["new"]
         times["host"] += time.perf_counter() - t0
         t0 = time.perf_counter()
-        state, mloss = map_step(state, cfg.map_iters_kf, cam, cfg)
+        state, mloss = map_step(state, cfg.map_iters_kf, cam, cfg, False)
         # the keyframe's pose as mapping refined it is where the next frame starts from
         state = state.replace(pose=state.kfs.poses[host.n_keyframes - 1])
         info_d["map_loss"] = float(mloss)
@@ -273,7 +273,7 @@ def _next_frame(ss: Session, frame: Frame, fd: FrameData, times: dict, t0: float
     elif cfg.map_iters_frame > 0:
         times["host"] += time.perf_counter() - t0
         t0 = time.perf_counter()
-        state, _ = map_step(state, cfg.map_iters_frame, cam, cfg)
+        state, _ = map_step(state, cfg.map_iters_frame, cam, cfg, False)
         jax.block_until_ready(state.gmap.means)
         times["map"] += time.perf_counter() - t0
     else:

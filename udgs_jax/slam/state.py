@@ -93,15 +93,14 @@ def gauss_optimizer(cfg: SlamConfig) -> optax.GradientTransformation:
 KF_FIELDS = ("rho", "theta", "exposure")
 
 
-def kf_optimizer(cfg: SlamConfig, decay_steps: int = 0) -> optax.GradientTransformation:
+def kf_optimizer(cfg: SlamConfig) -> optax.GradientTransformation:
     """Adam on the window keyframes' pose tangents and exposures (``optax.partition``).
-    ``decay_steps > 0``: the rates fall linearly to zero over that many steps (the closing
-    bundle adjustment: Adam's steps stay near the rate however small the gradient, so a
-    constant rate leaves every pose jittering by about that much at the end)."""
+    The closing bundle adjustment scales its steps to fall linearly to zero
+    (``mapping._iterate``'s ``kf_decay``: Adam's steps stay near the rate however small the
+    gradient, so a constant rate leaves every pose jittering by about that much at the end)."""
     m = cfg.lr_kf_pose_mult
     lrs = {"rho": cfg.track_lr_trans * m, "theta": cfg.track_lr_rot * m, "exposure": cfg.track_lr_exposure * m}
-    sched = (lambda v: optax.linear_schedule(v, 0.0, decay_steps)) if decay_steps > 0 else (lambda v: v)
-    return optax.partition({k: optax.adam(sched(v)) for k, v in lrs.items()}, {k: k for k in KF_FIELDS})
+    return optax.partition({k: optax.adam(v) for k, v in lrs.items()}, {k: k for k in KF_FIELDS})
 
 
 def kf_params(kfs: Keyframes) -> dict:
