@@ -426,25 +426,29 @@ def track_gn(gs, cam: Camera, T0: jnp.ndarray, exposure0: jnp.ndarray, fr: Frame
     dt = T0.dtype
     max_lin = cfg.track_gn_iters if max_lin is None else max_lin
     hold = (lambda sys: sys) if cfg.track_gn_exposure else fix_exposure  # noqa: E731
-    sys0 = hold(gn_system(gs, cam, T0, exposure0, fr, rgb_mask, cfg, huber_schedule(0, cfg), low_pass=low_pass,
-                          T_prev=T_prev))
 
     def cond(c):
         n_lin, done = c[0], c[-1]
         return (~done) & (n_lin < max_lin)
 
     def body(c):
+        # The first pass linearises at (T0, exposure0) itself (a zero step, always taken):
+        # one linearisation in the program instead of two copies of it, which cut the
+        # compilation of track_step (experiments/results/speed.md).
         n_lin, T, ex, sys, mu, t, _ = c
+        first = n_lin == 0
         delta = lm_step(sys.H, sys.g, mu)
-        delta = jnp.where(jnp.all(jnp.isfinite(delta)), delta, 0.0)
+        delta = jnp.where(jnp.all(jnp.isfinite(delta)) & ~first, delta, 0.0)
         # no orthonormalize here: a few retractions keep R orthonormal to float precision, and
         # that projection inside the loop slowed each iteration by ~90 ms on the CPU (measured;
         # track_step orthonormalizes the result)
-        T_new, ex_new = retract(t * delta[:6], T), ex + t * delta[6:]
+        T_new = jnp.where(first, T, retract(t * delta[:6], T))
+        ex_new = ex + t * delta[6:]
         new = hold(gn_system(gs, cam, T_new, ex_new, fr, rgb_mask, cfg, huber_schedule(n_lin, cfg), k_ref=sys.k,
                              low_pass=low_pass, T_prev=T_prev))
+        new = new._replace(cost_ref=jnp.where(first, new.cost, new.cost_ref))
         slope, curv = t * (sys.g @ delta), t * t * (delta @ (sys.H @ delta))  # along t delta
-        acc = jnp.isfinite(new.cost_ref) & (new.cost_ref < sys.cost)
+        acc = first | (jnp.isfinite(new.cost_ref) & (new.cost_ref < sys.cost))
         # the cost along t delta: parabola through (0, cost, slope) and (1, new.cost_ref)
         k_act = 2.0 * (new.cost_ref - sys.cost - slope)
         s_opt = jnp.where(k_act > 0, -slope / jnp.maximum(k_act, 1e-30), T_MAX)  # in units of t delta
@@ -454,12 +458,15 @@ def track_gn(gs, cam: Camera, T0: jnp.ndarray, exposure0: jnp.ndarray, fr: Frame
         step = t * jnp.linalg.norm(delta[:6])
         final_k = huber_schedule(n_lin - 1, cfg) <= cfg.track_huber  # sys used the final threshold
         conv = acc & ((step < cfg.track_gn_eps) | (final_k & (sys.cost - new.cost_ref < cfg.track_gn_rtol * sys.cost)))
-        conv = conv | (~acc & (step < cfg.track_gn_eps))  # nothing left to try
+        conv = (conv | (~acc & (step < cfg.track_gn_eps))) & ~first  # nothing left to try
         pick = lambda a, b: jax.tree.map(lambda x, y: jnp.where(acc, x, y), a, b)  # noqa: E731
         return (n_lin + 1, jnp.where(acc, T_new, T), jnp.where(acc, ex_new, ex), pick(new, sys),
-                jnp.where(acc, mu_acc, 10.0 * mu), t_next, conv)
+                jnp.where(first, mu, jnp.where(acc, mu_acc, 10.0 * mu)), jnp.where(first, t, t_next), conv)
 
-    c0 = (jnp.asarray(1, jnp.int32), T0, exposure0, sys0, jnp.asarray(cfg.track_lm_damping, dt),
+    inf = jnp.asarray(jnp.inf, dt)
+    sys_none = GNSystem(H=jnp.eye(8, dtype=dt), g=jnp.zeros((8,), dt), k=jnp.ones((4,), dt), cost=inf, cost_ref=inf,
+                        loss=inf)
+    c0 = (jnp.asarray(0, jnp.int32), T0, exposure0, sys_none, jnp.asarray(cfg.track_lm_damping, dt),
           jnp.asarray(1.0, dt), jnp.asarray(False))
     n_lin, T, ex, sys, _, _, _ = jax.lax.while_loop(cond, body, c0)
     return T, ex, sys.loss, n_lin
