@@ -6,7 +6,8 @@
 //   x[h, w, c] = sum_{i, j} g[h - i] g[w - j] y[i, j, c]   (g zero outside [0, k)).
 //
 // Both are two passes of k multiply-adds per element along rows then columns. Every inner
-// loop runs over a contiguous (column, channel) row, which the compiler vectorises. The
+// loop runs over a contiguous (column, channel) row, which the compiler vectorises; the
+// rows of each pass are handed out to XLA's intra-op thread pool (thread_pool.h). The
 // pure-JAX version (two banded matrix products, losses.py) does about H/k times more
 // arithmetic; on XLA's CPU backend it took 13.5 ms of forward and backward per 320x240
 // view. The tests hold this kernel to it.
@@ -14,30 +15,34 @@
 // Its own Python module (_blur_cpu): the rasterizer's FFI version does not change with it.
 #include <Python.h>
 
+#include <algorithm>
 #include <cstdint>
 #include <cstring>
 #include <vector>
 
 #include "xla/ffi/api/ffi.h"
+#include "thread_pool.h"
 
 namespace ffi = xla::ffi;
 
 namespace {
 
-// One image: x [H, W, C] -> y [H-k+1, W-k+1, C].
+// One image: x [H, W, C] -> y [H-k+1, W-k+1, C]; rows in parallel on the pool.
 template <typename T>
-void Valid(const T* x, T* y, const std::vector<T>& g, int64_t H, int64_t W, int64_t C, std::vector<T>& tmp) {
+void Valid(const T* x, T* y, const std::vector<T>& g, int64_t H, int64_t W, int64_t C, std::vector<T>& tmp,
+           const udgs::Pool& pool) {
   const int64_t k = static_cast<int64_t>(g.size()), Ho = H - k + 1, Wo = W - k + 1, row = W * C, orow = Wo * C;
-  tmp.assign(static_cast<size_t>(Ho * row), T(0));
-  for (int64_t i = 0; i < Ho; ++i) {  // along the rows: t[i] = sum_a g[a] x[i + a]
+  tmp.resize(static_cast<size_t>(Ho * row));
+  pool.For(Ho, [&](int, int64_t i) {  // along the rows: t[i] = sum_a g[a] x[i + a]
     T* t = tmp.data() + i * row;
+    for (int64_t q = 0; q < row; ++q) t[q] = T(0);
     for (int64_t a = 0; a < k; ++a) {
       const T ga = g[a];
       const T* xr = x + (i + a) * row;
       for (int64_t q = 0; q < row; ++q) t[q] += ga * xr[q];
     }
-  }
-  for (int64_t i = 0; i < Ho; ++i) {  // along the columns: y[i, q] = sum_b g[b] t[i, q + b C]
+  });
+  pool.For(Ho, [&](int, int64_t i) {  // along the columns: y[i, q] = sum_b g[b] t[i, q + b C]
     const T* t = tmp.data() + i * row;
     T* yr = y + i * orow;
     for (int64_t q = 0; q < orow; ++q) yr[q] = T(0);
@@ -46,36 +51,40 @@ void Valid(const T* x, T* y, const std::vector<T>& g, int64_t H, int64_t W, int6
       const T* tb = t + b * C;
       for (int64_t q = 0; q < orow; ++q) yr[q] += gb * tb[q];
     }
-  }
+  });
 }
 
-// The transpose: y [Ho, Wo, C] -> x [Ho+k-1, Wo+k-1, C].
+// The transpose: y [Ho, Wo, C] -> x [Ho+k-1, Wo+k-1, C]. Both passes gather (each output
+// row written by one item), so the rows run in parallel without conflicts.
 template <typename T>
-void Adjoint(const T* y, T* x, const std::vector<T>& g, int64_t Ho, int64_t Wo, int64_t C, std::vector<T>& tmp) {
+void Adjoint(const T* y, T* x, const std::vector<T>& g, int64_t Ho, int64_t Wo, int64_t C, std::vector<T>& tmp,
+             const udgs::Pool& pool) {
   const int64_t k = static_cast<int64_t>(g.size()), H = Ho + k - 1, W = Wo + k - 1, row = W * C, orow = Wo * C;
-  tmp.assign(static_cast<size_t>(Ho * row), T(0));
-  for (int64_t i = 0; i < Ho; ++i) {  // columns: s[i, q + b C] += g[b] y[i, q]
+  tmp.resize(static_cast<size_t>(Ho * row));
+  pool.For(Ho, [&](int, int64_t i) {  // columns: s[i, q + b C] += g[b] y[i, q]
     T* s = tmp.data() + i * row;
     const T* yr = y + i * orow;
+    for (int64_t q = 0; q < row; ++q) s[q] = T(0);
     for (int64_t b = 0; b < k; ++b) {
       const T gb = g[b];
       T* sb = s + b * C;
       for (int64_t q = 0; q < orow; ++q) sb[q] += gb * yr[q];
     }
-  }
-  std::memset(x, 0, sizeof(T) * static_cast<size_t>(H * row));
-  for (int64_t i = 0; i < Ho; ++i) {  // rows: x[i + a] += g[a] s[i]
-    const T* s = tmp.data() + i * row;
-    for (int64_t a = 0; a < k; ++a) {
+  });
+  pool.For(H, [&](int, int64_t h) {  // rows: x[h] = sum_a g[a] s[h - a], 0 <= h - a < Ho
+    T* xr = x + h * row;
+    for (int64_t q = 0; q < row; ++q) xr[q] = T(0);
+    for (int64_t a = std::max<int64_t>(0, h - Ho + 1); a <= std::min<int64_t>(k - 1, h); ++a) {
       const T ga = g[a];
-      T* xr = x + (i + a) * row;
+      const T* s = tmp.data() + (h - a) * row;
       for (int64_t q = 0; q < row; ++q) xr[q] += ga * s[q];
     }
-  }
+  });
 }
 
 template <typename T>
-ffi::Error Run(ffi::AnyBuffer in, ffi::Span<const double> taps, bool adjoint, ffi::Result<ffi::AnyBuffer> out) {
+ffi::Error Run(const udgs::Pool& pool, ffi::AnyBuffer in, ffi::Span<const double> taps, bool adjoint,
+               ffi::Result<ffi::AnyBuffer> out) {
   auto d = in.dimensions();
   const int64_t k = static_cast<int64_t>(taps.size());
   if (d.size() < 3 || k < 1) return ffi::Error::InvalidArgument("udgs_window_sum: x [..., H, W, C] and k >= 1 taps");
@@ -93,17 +102,19 @@ ffi::Error Run(ffi::AnyBuffer in, ffi::Span<const double> taps, bool adjoint, ff
     if (H * W * C == 0 || Ho * Wo * C == 0) {
       std::memset(y + n * Ho * Wo * C, 0, sizeof(T) * static_cast<size_t>(Ho * Wo * C));
     } else if (adjoint) {
-      Adjoint(x + n * H * W * C, y + n * Ho * Wo * C, g, H, W, C, tmp);
+      Adjoint(x + n * H * W * C, y + n * Ho * Wo * C, g, H, W, C, tmp, pool);
     } else {
-      Valid(x + n * H * W * C, y + n * Ho * Wo * C, g, H, W, C, tmp);
+      Valid(x + n * H * W * C, y + n * Ho * Wo * C, g, H, W, C, tmp, pool);
     }
   }
   return ffi::Error::Success();
 }
 
-ffi::Error WindowSumImpl(ffi::AnyBuffer x, ffi::Result<ffi::AnyBuffer> out, ffi::Span<const double> taps, bool adjoint) {
-  if (x.element_type() == ffi::F32) return Run<float>(x, taps, adjoint, out);
-  if (x.element_type() == ffi::F64) return Run<double>(x, taps, adjoint, out);
+ffi::Error WindowSumImpl(ffi::ThreadPool xla_pool, ffi::AnyBuffer x, ffi::Result<ffi::AnyBuffer> out,
+                         ffi::Span<const double> taps, bool adjoint) {
+  const udgs::Pool pool(&xla_pool);
+  if (x.element_type() == ffi::F32) return Run<float>(pool, x, taps, adjoint, out);
+  if (x.element_type() == ffi::F64) return Run<double>(pool, x, taps, adjoint, out);
   return ffi::Error::InvalidArgument("udgs_window_sum supports float32 and float64");
 }
 
@@ -111,6 +122,7 @@ ffi::Error WindowSumImpl(ffi::AnyBuffer x, ffi::Result<ffi::AnyBuffer> out, ffi:
 
 XLA_FFI_DEFINE_HANDLER_SYMBOL(UdgsWindowSumCpu, WindowSumImpl,
                               ffi::Ffi::Bind()
+                                  .Ctx<ffi::ThreadPool>()
                                   .Arg<ffi::AnyBuffer>()
                                   .Ret<ffi::AnyBuffer>()
                                   .Attr<ffi::Span<const double>>("taps")

@@ -87,3 +87,16 @@ def test_bad_input_is_refused():
         blur.window_sum(jnp.ones((8, 30, 3)), _gaussian_window())
     with pytest.raises(ValueError, match="float32 or float64"):
         blur.window_sum(jnp.ones((20, 20, 3), jnp.int32), _gaussian_window())
+
+
+def test_thread_count_does_not_change_the_result(monkeypatch):
+    # each output row is written by one item of the parallel for, in a fixed order
+    rng = np.random.default_rng(5)
+    x = jnp.asarray(rng.random((61, 47, 15), np.float32))
+    g = _gaussian_window()
+    f = jax.jit(lambda x: (blur.window_sum(x, g), blur.window_sum_adjoint(x, g)))
+    many = f(x)
+    monkeypatch.setenv("UDGS_NUM_THREADS", "1")
+    one = jax.jit(lambda x: (blur.window_sum(x, g), blur.window_sum_adjoint(x, g)))(x + 0.0)
+    for a, b in zip(many, one):
+        np.testing.assert_array_equal(a, b)
