@@ -9,8 +9,9 @@
 // loop runs over a contiguous (column, channel) row, which the compiler vectorises; the
 // rows of each pass are handed out to XLA's intra-op thread pool (thread_pool.h). The
 // pure-JAX version (two banded matrix products, losses.py) does about H/k times more
-// arithmetic; on XLA's CPU backend it took 13.5 ms of forward and backward per 320x240
-// view. The tests hold this kernel to it.
+// arithmetic: D-SSIM's forward and backward took 15.5-16.5 ms per 320x240 view with it,
+// 8.6 ms with this kernel single-threaded (experiments/results/speed.md). The tests hold
+// this kernel to it.
 //
 // Its own Python module (_blur_cpu): the rasterizer's FFI version does not change with it.
 #include <Python.h>

@@ -5,7 +5,7 @@
 // elementwise chain behind the components into the stack's loop, which then runs that
 // chain once per output element and without vectorising it: the projection's conics took
 // 12-13 ms for 65536 Gaussians that way, 1.8 ms as three separate arrays
-// (experiments/results/speed.md, "The stack of components"). As a custom call the stack
+// (experiments/results/speed.md, "Custom calls where XLA's CPU fusion went wrong"). As a custom call the stack
 // is a fusion boundary; the components are computed once, in one vectorised loop.
 //
 // Its own Python module (_stack_cpu): the rasterizer's FFI version does not change with it.

@@ -7,9 +7,10 @@ Two implementations of the same linear map:
 
 * :func:`window_sum_reference`: two banded matrix products, one per image axis. On XLA's
   CPU backend these ran forward and backward 5-10x faster than shifted slices or a
-  depthwise convolution, but they do about ``H / k`` times the arithmetic needed: 13.5 ms
-  of a mapping iteration's SSIM forward and backward per 320x240 view. It is what GPUs
-  run, and what the tests hold the kernel to.
+  depthwise convolution, but they do about ``H / k`` times the arithmetic needed: D-SSIM's
+  forward and backward took 15.5-16.5 ms per 320x240 view with them, 8.6 with the kernel
+  (experiments/results/speed.md). It is what GPUs run, and what the tests hold the kernel
+  to.
 * a custom call on the CPU (``ffi/blur_cpu.cc``): ``k`` multiply-adds per element and
   pass, vectorised over each (column, channel) row.
 

@@ -6,8 +6,8 @@ is several times slower; the tile stage takes ``[N, 2]``, ``[N, 3]``, ``[N, 4]``
 Stacking the components with ``jnp.stack`` lets XLA fuse the whole chain behind them into
 the stack's loop, which on the CPU then evaluates that chain once per output element and
 without vectorising it: 12-13 ms for the conics of 65536 Gaussians, against 1.8 ms for the
-three components as separate arrays (experiments/results/speed.md, "The stack of
-components").
+three components as separate arrays (experiments/results/speed.md, "Custom calls where
+XLA's CPU fusion went wrong").
 
 :func:`stack` is ``jnp.stack(xs, -1)`` as a primitive that XLA cannot fuse into: a custom
 call on the CPU (``ffi/stack_cpu.cc``), ``jnp.stack`` elsewhere (GPU fusion has no such
