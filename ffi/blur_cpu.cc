@@ -8,7 +8,7 @@
 // Both are two passes of k multiply-adds per element along rows then columns. Every inner
 // loop runs over a contiguous (column, channel) row, which the compiler vectorises; the
 // rows of each pass are handed out to XLA's intra-op thread pool (thread_pool.h). The
-// pure-JAX version (two banded matrix products, losses.py) does about H/k times more
+// pure-JAX version (two banded matrix products, blur.py) does about H/k times more
 // arithmetic: D-SSIM's forward and backward took 15.5-16.5 ms per 320x240 view with it,
 // 8.6 ms with this kernel single-threaded (experiments/results/speed.md). The tests hold
 // this kernel to it.
