@@ -68,3 +68,25 @@ def test_without_the_option_no_pose_moves():
     st, _ = _state(cfg, [0.006, -0.004, 0.004, 0.0, 0.0, 0.0])
     out, _ = refine_step(st, cfg.final_refine_iters, CAM, cfg)
     np.testing.assert_allclose(np.asarray(out.kfs.poses), np.asarray(st.kfs.poses), atol=1e-6)
+
+
+def test_the_decaying_rate_is_optax_linear_schedule():
+    # the closing bundle adjustment scales plain Adam's steps by kf_rate: the same numbers as
+    # Adam with optax.linear_schedule, which the refinement used before it shared map_step
+    import optax
+
+    from udgs_jax.slam.mapping import kf_rate
+
+    n = 60
+    sched = optax.linear_schedule(1.0, 0.0, n)
+    for i in [0, 1, 7, 30, 59, 60, 61, 100]:
+        np.testing.assert_allclose(float(kf_rate(jnp.asarray(i), jnp.asarray(n))), float(sched(i)), atol=1e-6)
+        assert float(kf_rate(jnp.asarray(i), jnp.asarray(0))) == 1.0  # mapping: no decay
+    rng = np.random.default_rng(0)
+    grads = [jnp.asarray(rng.standard_normal(3), jnp.float32) for _ in range(n + 3)]
+    a, b = optax.adam(optax.linear_schedule(0.01, 0.0, n)), optax.adam(0.01)
+    sa, sb = a.init(grads[0]), b.init(grads[0])
+    for i, g in enumerate(grads):
+        ua, sa = a.update(g, sa)
+        ub, sb = b.update(g, sb)
+        np.testing.assert_allclose(ua, ub * kf_rate(jnp.asarray(i), jnp.asarray(n)), rtol=1e-5, atol=1e-9)

@@ -144,6 +144,14 @@ def refine_step(state: SlamState, n_iters, cam: Camera, cfg: SlamConfig) -> tupl
     return map_step(state, n_iters, cam, cfg, True)  # positional, as the session passes False: one cache entry
 
 
+def kf_rate(i, kf_decay):
+    """The keyframe optimiser's rate at iteration ``i`` (0-based) as a fraction of its own:
+    1, or with ``kf_decay > 0`` falling linearly to 0 over ``kf_decay`` iterations, the
+    numbers of ``optax.linear_schedule(1, 0, kf_decay)`` at Adam's step count ``i`` (the
+    closing refinement starts from a fresh optimiser state)."""
+    return jnp.where(kf_decay > 0, jnp.clip(1.0 - i / jnp.maximum(kf_decay, 1), 0.0, 1.0), 1.0)
+
+
 def _iterate(state, n_iters, cam, cfg, key, k_it, views, pose_mask, in_win, force_latest, kf_decay):
     """``views [L]`` (-1: none) to draw from; ``pose_mask [K]``: the poses that move;
     ``in_win [K]``: the window (its exposures move, but the oldest's); ``force_latest``
@@ -202,7 +210,7 @@ def _iterate(state, n_iters, cam, cfg, key, k_it, views, pose_mask, in_win, forc
         gu, go = gopt.update(gg, go, gp)
         gu = {k: u * (m_act if u.ndim == 1 else m_act[:, None]) for k, u in gu.items()}
         ku, ko = kopt.update(kg, ko, kp)
-        rate = jnp.where(kf_decay > 0, jnp.clip(1.0 - i / jnp.maximum(kf_decay, 1), 0.0, 1.0), 1.0)
+        rate = kf_rate(i, kf_decay)
         ku = {"rho": ku["rho"] * (rate * m_pose), "theta": ku["theta"] * (rate * m_pose),
               "exposure": ku["exposure"] * (rate * m_exp)}
         gp = optax.apply_updates(gp, gu)
