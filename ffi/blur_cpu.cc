@@ -22,6 +22,7 @@
 #include <vector>
 
 #include "xla/ffi/api/ffi.h"
+#include "ffi_targets.h"
 #include "thread_pool.h"
 
 namespace ffi = xla::ffi;
@@ -132,16 +133,10 @@ XLA_FFI_DEFINE_HANDLER_SYMBOL(UdgsWindowSumCpu, WindowSumImpl,
 namespace {
 
 PyObject* Registrations(PyObject*, PyObject*) {
-  PyObject* d = PyDict_New();
-  if (!d) return nullptr;
-  PyObject* cap = PyCapsule_New(reinterpret_cast<void*>(&UdgsWindowSumCpu), nullptr, nullptr);
-  if (!cap || PyDict_SetItemString(d, "udgs_window_sum", cap) < 0) {
-    Py_XDECREF(cap);
-    Py_DECREF(d);
-    return nullptr;
-  }
-  Py_DECREF(cap);
-  return d;
+  static const udgs::FfiTarget targets[] = {
+      {"udgs_window_sum", reinterpret_cast<void*>(&UdgsWindowSumCpu)},
+  };
+  return udgs::TargetDict(targets);
 }
 
 PyMethodDef kMethods[] = {

@@ -20,6 +20,7 @@
 #include <vector>
 
 #include "xla/ffi/api/ffi.h"
+#include "ffi_targets.h"
 
 namespace ffi = xla::ffi;
 
@@ -84,16 +85,10 @@ XLA_FFI_DEFINE_HANDLER_SYMBOL(UdgsOrderStatsCpu, OrderStatsImpl,
 namespace {
 
 PyObject* Registrations(PyObject*, PyObject*) {
-  PyObject* d = PyDict_New();
-  if (!d) return nullptr;
-  PyObject* cap = PyCapsule_New(reinterpret_cast<void*>(&UdgsOrderStatsCpu), nullptr, nullptr);
-  if (!cap || PyDict_SetItemString(d, "udgs_order_stats", cap) < 0) {
-    Py_XDECREF(cap);
-    Py_DECREF(d);
-    return nullptr;
-  }
-  Py_DECREF(cap);
-  return d;
+  static const udgs::FfiTarget targets[] = {
+      {"udgs_order_stats", reinterpret_cast<void*>(&UdgsOrderStatsCpu)},
+  };
+  return udgs::TargetDict(targets);
 }
 
 PyMethodDef kMethods[] = {

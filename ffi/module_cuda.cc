@@ -8,6 +8,7 @@
 #include <Python.h>
 
 #include "xla/ffi/api/c_api.h"
+#include "ffi_targets.h"
 
 extern "C" XLA_FFI_Error* UdgsRasterizeForwardCuda(XLA_FFI_CallFrame* frame);
 extern "C" XLA_FFI_Error* UdgsRasterizeBackwardCuda(XLA_FFI_CallFrame* frame);
@@ -16,29 +17,13 @@ extern "C" int udgs_rasterizer_cuda_abi_version();
 
 namespace {
 
-PyObject* Capsule(void* fn) { return PyCapsule_New(fn, nullptr, nullptr); }
-
 PyObject* Registrations(PyObject*, PyObject*) {
-  PyObject* d = PyDict_New();
-  if (!d) return nullptr;
-  const struct {
-    const char* name;
-    void* fn;
-  } targets[] = {
+  static const udgs::FfiTarget targets[] = {
       {"udgs_rasterize_fwd", reinterpret_cast<void*>(&UdgsRasterizeForwardCuda)},
       {"udgs_rasterize_bwd", reinterpret_cast<void*>(&UdgsRasterizeBackwardCuda)},
       {"udgs_rasterize_jvp", reinterpret_cast<void*>(&UdgsRasterizeJvpCuda)},
   };
-  for (const auto& t : targets) {
-    PyObject* cap = Capsule(t.fn);
-    if (!cap || PyDict_SetItemString(d, t.name, cap) < 0) {
-      Py_XDECREF(cap);
-      Py_DECREF(d);
-      return nullptr;
-    }
-    Py_DECREF(cap);
-  }
-  return d;
+  return udgs::TargetDict(targets);
 }
 
 PyObject* AbiVersion(PyObject*, PyObject*) { return PyLong_FromLong(udgs_rasterizer_cuda_abi_version()); }

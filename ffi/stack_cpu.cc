@@ -15,6 +15,7 @@
 #include <cstring>
 
 #include "xla/ffi/api/ffi.h"
+#include "ffi_targets.h"
 
 namespace ffi = xla::ffi;
 
@@ -64,16 +65,10 @@ XLA_FFI_DEFINE_HANDLER_SYMBOL(UdgsStackComponentsCpu, StackImpl,
 namespace {
 
 PyObject* Registrations(PyObject*, PyObject*) {
-  PyObject* d = PyDict_New();
-  if (!d) return nullptr;
-  PyObject* cap = PyCapsule_New(reinterpret_cast<void*>(&UdgsStackComponentsCpu), nullptr, nullptr);
-  if (!cap || PyDict_SetItemString(d, "udgs_stack_components", cap) < 0) {
-    Py_XDECREF(cap);
-    Py_DECREF(d);
-    return nullptr;
-  }
-  Py_DECREF(cap);
-  return d;
+  static const udgs::FfiTarget targets[] = {
+      {"udgs_stack_components", reinterpret_cast<void*>(&UdgsStackComponentsCpu)},
+  };
+  return udgs::TargetDict(targets);
 }
 
 PyMethodDef kMethods[] = {

@@ -77,9 +77,7 @@ if HAS_CPU_KERNEL:
     mlir.register_lowering(stack_p, jax.ffi.ffi_lowering(TARGET), platform="cpu")
 
 
-def _stack_transpose(ct, *xs):
-    if type(ct) is ad.Zero:
-        return [ad.Zero(x.aval) if ad.is_undefined_primal(x) else None for x in xs]
+def _stack_transpose(ct, *xs):  # (a zero cotangent never gets here: deflinear2 answers it)
     parts = unstack(ct)
     return [p if ad.is_undefined_primal(x) else None for p, x in zip(parts, xs)]
 
