@@ -68,11 +68,10 @@ def bench_once(args) -> dict:
     import jax
     import jax.monitoring
 
-    from experiments.tum import DEFAULT_CONFIG, _parse_set, camera_settings, resolution_settings, trajectory_metrics
+    from experiments.tum import _parse_set, camera_settings, resolution_settings, run_config, trajectory_metrics
     from udgs_jax.data.dataset import open_dataset
     from udgs_jax.depth import make_depth_source
     from udgs_jax.slam import run
-    from udgs_jax.slam.config import load_config
 
     per_program: dict = {}  # fun_name -> [seconds traced + compiled, compilations]
 
@@ -85,7 +84,7 @@ def bench_once(args) -> dict:
     jax.monitoring.register_event_duration_secs_listener(on_event)
     overrides = _parse_set(args.set)
     overrides["progress"] = False
-    cfg = load_config(args.config or DEFAULT_CONFIG, overrides)
+    cfg, _ = run_config(args.config, overrides, args.depth)  # a network's depth: the monocular overlay
     seq = open_dataset(args.seq, args.data, max_frames=args.max_frames, scale=args.scale)
     cfg = resolution_settings(camera_settings(cfg, seq, overrides), seq.camera, overrides)
     depth_fn = None

@@ -272,6 +272,16 @@ def _resume_session(path: Path, seq, cfg):
     return ss.replace(config=ss.config.replace(progress=cfg.progress))
 
 
+def run_config(config, overrides: dict, depth: str, monocular: str = "auto"):
+    """``(SlamConfig, monocular)`` of a run: ``config`` (None: the default YAML), then the
+    monocular overlay where ``monocular`` is "on", or "auto" and ``depth`` is a network's,
+    then ``overrides``. The one place experiments.tum and experiments.bench_slam load it."""
+    from udgs_jax.slam.config import is_monocular_source, load_config
+
+    mono = monocular == "on" or (monocular == "auto" and is_monocular_source(depth))
+    return load_config(config or DEFAULT_CONFIG, overrides, monocular=mono), mono
+
+
 def camera_settings(cfg, seq, overrides: dict):
     """The config with what the dataset knows of its camera: the RGB rolling-shutter readout
     (``TumSequence.rolling_shutter``) becomes ``track_rolling_shutter`` unless ``--set`` gives
@@ -348,7 +358,7 @@ def main(argv=None) -> int:
 
     enable_compile_cache(args.compile_cache)
 
-    from udgs_jax.slam.config import MONOCULAR, describe, is_monocular_source, load_config
+    from udgs_jax.slam.config import MONOCULAR, describe
 
     if args.help_config:
         print(describe())
@@ -367,8 +377,7 @@ def main(argv=None) -> int:
     if args.no_progress:
         overrides["progress"] = False
     try:
-        mono = args.monocular == "on" or (args.monocular == "auto" and is_monocular_source(args.depth))
-        cfg = load_config(args.config or DEFAULT_CONFIG, overrides, monocular=mono)
+        cfg, mono = run_config(args.config, overrides, args.depth, args.monocular)
         if mono:
             logging.info("monocular overlay (depth %s): %s", args.depth, MONOCULAR)
     except (ValueError, OSError) as e:

@@ -42,3 +42,22 @@ def test_median_row():
             _row(fps=2.0, rss_quarters_mb=[2, 3, 4, 5])]
     m = B.median_row(rows)
     assert m["fps"] == 2.0 and m["rss_quarters_mb"] == [2, 3, 4, 5] and m["repeats"] == 3
+
+
+def test_bench_loads_the_config_as_experiments_tum_does():
+    """A network's depth gets the monocular overlay in both (bench_slam once ran without it)."""
+    from experiments.tum import run_config
+    from udgs_jax.slam.config import MONOCULAR, SlamConfig
+
+    sensor, mono = run_config(None, {}, "sensor")
+    assert not mono and sensor == SlamConfig()
+    net, mono = run_config(None, {"seed": 3}, "fastdepth")
+    assert mono and net.seed == 3
+    assert all(getattr(net, k) == v for k, v in MONOCULAR.items())
+    off, mono = run_config(None, {}, "fastdepth", "off")
+    assert not mono and off == SlamConfig()
+    import inspect
+
+    from experiments import bench_slam
+
+    assert "run_config(" in inspect.getsource(bench_slam.bench_once)
