@@ -9,6 +9,14 @@ endif()
 
 find_package(Python 3.10 COMPONENTS Interpreter Development.Module REQUIRED)
 
+# Each extension keeps its C++ symbols to itself (only PyInit_* is exported): the modules
+# share headers (thread_pool.h, ffi_targets.h), and a kernel of another revision loaded
+# beside these (experiments.bench_render --baseline) must not bind to their inline
+# functions and statics, whose layouts may differ (it did: a shared scratch free list).
+set(CMAKE_CXX_VISIBILITY_PRESET hidden)
+set(CMAKE_CUDA_VISIBILITY_PRESET hidden)
+set(CMAKE_VISIBILITY_INLINES_HIDDEN ON)
+
 # The XLA FFI headers ship with jaxlib (jax.ffi.include_dir()).
 execute_process(
   COMMAND "${Python_EXECUTABLE}" -c "import os, jaxlib; print(os.path.join(os.path.dirname(jaxlib.__file__), 'include'))"

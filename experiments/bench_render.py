@@ -116,7 +116,10 @@ def _time_pair(fns: list, args, repeats: int) -> list[float]:
 # A baseline kernel from another git revision, loaded next to the current one
 
 
-_CXX_FLAGS = ["-O3", "-fno-math-errno", "-fno-trapping-math", "-march=native", "-std=c++17", "-fPIC", "-shared"]
+# Hidden visibility as the CMake build: the baseline's inline functions and statics (a scratch
+# free list of another layout) must not bind to the current module's of the same name.
+_CXX_FLAGS = ["-O3", "-fno-math-errno", "-fno-trapping-math", "-march=native", "-std=c++17", "-fPIC", "-shared",
+              "-fvisibility=hidden", "-fvisibility-inlines-hidden"]
 
 
 def load_baseline(rev: str) -> str:
@@ -127,7 +130,9 @@ def load_baseline(rev: str) -> str:
     so = out / "_rasterizer_cpu.so"
     if not so.exists():
         out.mkdir(parents=True, exist_ok=True)
-        for f in ("module.cc", "rasterize_cpu.cc", "rasterize_signature.h"):
+        # the two sources and every header of ffi/ at that revision (thread_pool.h, ffi_targets.h, ...)
+        files = subprocess.check_output(["git", "ls-tree", "--name-only", sha, "ffi/"], text=True).split()
+        for f in ["module.cc", "rasterize_cpu.cc"] + [Path(h).name for h in files if h.endswith(".h")]:
             (out / f).write_bytes(subprocess.check_output(["git", "show", f"{sha}:ffi/{f}"]))
         cmd = [os.environ.get("CXX", "c++"), *_CXX_FLAGS, f"-I{jax.ffi.include_dir()}",
                f"-I{sysconfig.get_paths()['include']}", str(out / "module.cc"), str(out / "rasterize_cpu.cc"),

@@ -100,6 +100,7 @@ struct Scratch {
   std::vector<uint64_t> keys, keys2;
   std::vector<int32_t> idx, idx2;
   std::vector<int64_t> offsets, fill, gstart;
+  std::vector<int64_t> counts;        // the sort's histograms, [piece][bucket]
   std::vector<int32_t> ids;
   std::vector<int64_t> gslot;
   std::vector<unsigned char> splats;  // Splat<T>[n], T float or double
@@ -358,48 +359,94 @@ inline uint64_t SortableKey(T v) {
   }
 }
 
+// The pieces a serial pass over `count` items is cut into for the pool: at least `grain`
+// items each, at most one per thread. The results below never depend on it.
+inline int64_t Pieces(int64_t count, const Pool& pool, int64_t grain = 8192) {
+  return std::max<int64_t>(1, std::min<int64_t>(pool.threads(), count / grain));
+}
+
+// [begin, end) of piece c of `pieces` over `count` items.
+inline std::pair<int64_t, int64_t> PieceRange(int64_t count, int64_t pieces, int64_t c) {
+  return {count * c / pieces, count * (c + 1) / pieces};
+}
+
 // Indices of the Gaussians that touch at least one tile, sorted front to back by depth
 // (ties by index, so that the order is deterministic and matches the reference).
 // LSD radix sort on (key, index) pairs: a comparison sort of 200k floats alone costs more
-// than the blending of a small image.
+// than the blending of a small image. Stable, and cut into pieces for the pool (one
+// histogram per piece, pieces scattered in order), so that the order is the same for any
+// number of threads.
 template <typename T>
 int64_t DepthOrder(int64_t n, const T* depths, const int32_t* rects, int tiles_x, int tiles_y, int32_t* order,
-                   Scratch* scratch = nullptr) {
+                   Scratch* scratch = nullptr, const Pool& pool = Pool()) {
   std::unique_ptr<Scratch> own;
   if (!scratch) scratch = (own = std::make_unique<Scratch>()).get();
   uint64_t* keys = Grow(scratch->keys, n);
   uint64_t* keys2 = Grow(scratch->keys2, n);
   int32_t* idx = Grow(scratch->idx, n);
   int32_t* idx2 = Grow(scratch->idx2, n);
-  int64_t m = 0;
-  for (int64_t g = 0; g < n; ++g) {
-    if (ClampedRect(rects, g, tiles_x, tiles_y).empty()) continue;
-    T z = depths[g];
-    if (!std::isfinite(z)) continue;
-    keys[m] = SortableKey(z);
-    idx[m++] = static_cast<int32_t>(g);
-  }
   constexpr int kBits = 11;
   constexpr int kBuckets = 1 << kBits;
   constexpr int kPasses = (sizeof(T) * 8 + kBits - 1) / kBits;
-  int64_t count[kBuckets];
+  // The Gaussians with a tile and a finite depth, in index order: counted per piece, then
+  // written at each piece's offset.
+  const int64_t pn = Pieces(n, pool);
+  auto keep = [&](int64_t g) {
+    return !ClampedRect(rects, g, tiles_x, tiles_y).empty() && std::isfinite(depths[g]);
+  };
+  std::vector<int64_t> kept(pn + 1, 0);
+  pool.For(pn, [&](int, int64_t c) {
+    const auto [b, e] = PieceRange(n, pn, c);
+    int64_t k = 0;
+    for (int64_t g = b; g < e; ++g) k += keep(g);
+    kept[c + 1] = k;
+  });
+  for (int64_t c = 0; c < pn; ++c) kept[c + 1] += kept[c];
+  const int64_t m = kept[pn];
+  pool.For(pn, [&](int, int64_t c) {
+    const auto [b, e] = PieceRange(n, pn, c);
+    int64_t k = kept[c];
+    for (int64_t g = b; g < e; ++g)
+      if (keep(g)) {
+        keys[k] = SortableKey(depths[g]);
+        idx[k++] = static_cast<int32_t>(g);
+      }
+  });
+  const int64_t pm = Pieces(m, pool);
+  int64_t* hist = Grow(scratch->counts, static_cast<size_t>(pm * kBuckets));  // [piece][bucket]
   for (int pass = 0; pass < kPasses; ++pass) {
     const int shift = pass * kBits;
-    std::fill(count, count + kBuckets, 0);
-    for (int64_t i = 0; i < m; ++i) ++count[(keys[i] >> shift) & (kBuckets - 1)];
+    pool.For(pm, [&](int, int64_t c) {
+      int64_t* h = hist + c * kBuckets;
+      std::fill(h, h + kBuckets, 0);
+      const auto [b, e] = PieceRange(m, pm, c);
+      for (int64_t i = b; i < e; ++i) ++h[(keys[i] >> shift) & (kBuckets - 1)];
+    });
     // Skip passes where every key falls into one bucket (common for the high bits).
-    if (std::any_of(count, count + kBuckets, [m](int64_t c) { return c == m; })) continue;
+    bool one_bucket = false;
+    for (int bk = 0; bk < kBuckets && !one_bucket; ++bk) {
+      int64_t total = 0;
+      for (int64_t c = 0; c < pm; ++c) total += hist[c * kBuckets + bk];
+      one_bucket = total == m;
+    }
+    if (one_bucket) continue;
+    // Where each piece's keys of each bucket go: buckets in order, pieces in order within.
     int64_t sum = 0;
-    for (int b = 0; b < kBuckets; ++b) {
-      int64_t c = count[b];
-      count[b] = sum;
-      sum += c;
-    }
-    for (int64_t i = 0; i < m; ++i) {
-      int64_t dst = count[(keys[i] >> shift) & (kBuckets - 1)]++;
-      keys2[dst] = keys[i];
-      idx2[dst] = idx[i];
-    }
+    for (int bk = 0; bk < kBuckets; ++bk)
+      for (int64_t c = 0; c < pm; ++c) {
+        const int64_t h = hist[c * kBuckets + bk];
+        hist[c * kBuckets + bk] = sum;
+        sum += h;
+      }
+    pool.For(pm, [&](int, int64_t c) {
+      int64_t* h = hist + c * kBuckets;
+      const auto [b, e] = PieceRange(m, pm, c);
+      for (int64_t i = b; i < e; ++i) {
+        const int64_t dst = h[(keys[i] >> shift) & (kBuckets - 1)]++;
+        keys2[dst] = keys[i];
+        idx2[dst] = idx[i];
+      }
+    });
     std::swap(keys, keys2);
     std::swap(idx, idx2);
   }
@@ -421,44 +468,68 @@ struct TileLists {
   int64_t size() const { return m ? gstart ? gstart[m] : -1 : 0; }
 };
 
+// Built in pieces of the depth order (each piece counts its entries per tile, then writes
+// them after the earlier pieces' entries of that tile), which gives the serial lists.
 TileLists BuildTileLists(const int32_t* order, int64_t n, const int32_t* rects, int tiles_x, int tiles_y,
-                         Scratch& s, bool per_gaussian) {
+                         Scratch& s, bool per_gaussian, const Pool& pool = Pool()) {
   TileLists lists;
   const int64_t tiles = static_cast<int64_t>(tiles_x) * tiles_y;
-  int64_t* offsets = Grow(s.offsets, tiles + 1);
-  std::fill(offsets, offsets + tiles + 1, 0);
   int64_t m = 0;
   while (m < n && order[m] >= 0) ++m;
+  const int64_t pm = Pieces(m, pool);
+  // Per piece and tile: the count, then where the piece's entries of that tile start.
+  int64_t* fill = Grow(s.fill, static_cast<size_t>(pm * tiles));
+  int64_t* offsets = Grow(s.offsets, tiles + 1);
+  std::vector<int64_t> area(pm + 1, 0);  // intersections per piece, then their prefix
   // The rectangles in depth order, for the second pass: the reads by order are random.
   Rect* sorted = reinterpret_cast<Rect*>(Grow(s.rects, 4 * m));
   static_assert(sizeof(Rect) == 4 * sizeof(int32_t));
-  constexpr int64_t kAhead = 16;
-  for (int64_t k = 0; k < m; ++k) {
-    if (k + kAhead < m) __builtin_prefetch(rects + 4 * static_cast<int64_t>(order[k + kAhead]));
-    const Rect r = sorted[k] = ClampedRect(rects, order[k], tiles_x, tiles_y);
-    for (int ty = r.y0; ty < r.y1; ++ty)
-      for (int tx = r.x0; tx < r.x1; ++tx) ++offsets[static_cast<int64_t>(ty) * tiles_x + tx + 1];
+  pool.For(pm, [&](int, int64_t c) {
+    int64_t* cnt = fill + c * tiles;
+    std::fill(cnt, cnt + tiles, 0);
+    const auto [b, e] = PieceRange(m, pm, c);
+    constexpr int64_t kAhead = 16;
+    int64_t a = 0;
+    for (int64_t k = b; k < e; ++k) {
+      if (k + kAhead < e) __builtin_prefetch(rects + 4 * static_cast<int64_t>(order[k + kAhead]));
+      const Rect r = sorted[k] = ClampedRect(rects, order[k], tiles_x, tiles_y);
+      a += r.area();
+      for (int ty = r.y0; ty < r.y1; ++ty)
+        for (int tx = r.x0; tx < r.x1; ++tx) ++cnt[static_cast<int64_t>(ty) * tiles_x + tx];
+    }
+    area[c + 1] = a;
+  });
+  int64_t total = 0;
+  for (int64_t t = 0; t < tiles; ++t) {
+    offsets[t] = total;
+    for (int64_t c = 0; c < pm; ++c) {
+      const int64_t k = fill[c * tiles + t];
+      fill[c * tiles + t] = total;
+      total += k;
+    }
   }
-  for (int64_t t = 0; t < tiles; ++t) offsets[t + 1] += offsets[t];
-  const int64_t total = offsets[tiles];
+  offsets[tiles] = total;
+  for (int64_t c = 0; c < pm; ++c) area[c + 1] += area[c];
   int32_t* ids = Grow(s.ids, total);
-  int64_t* fill = Grow(s.fill, tiles);
-  std::copy(offsets, offsets + tiles, fill);
   int64_t* gstart = per_gaussian ? Grow(s.gstart, m + 1) : nullptr;
   int64_t* gslot = per_gaussian ? Grow(s.gslot, total) : nullptr;
-  int64_t j = 0;
-  for (int64_t k = 0; k < m; ++k) {
-    const int32_t g = order[k];
-    const Rect r = sorted[k];
-    if (gstart) gstart[k] = j;
-    for (int ty = r.y0; ty < r.y1; ++ty)
-      for (int tx = r.x0; tx < r.x1; ++tx) {
-        const int64_t e = fill[static_cast<int64_t>(ty) * tiles_x + tx]++;
-        ids[e] = g;
-        if (gslot) gslot[j++] = e;
-      }
-  }
-  if (gstart) gstart[m] = j;
+  pool.For(pm, [&](int, int64_t c) {
+    int64_t* at = fill + c * tiles;
+    const auto [b, e] = PieceRange(m, pm, c);
+    int64_t j = area[c];
+    for (int64_t k = b; k < e; ++k) {
+      const int32_t g = order[k];
+      const Rect r = sorted[k];
+      if (gstart) gstart[k] = j;
+      for (int ty = r.y0; ty < r.y1; ++ty)
+        for (int tx = r.x0; tx < r.x1; ++tx) {
+          const int64_t e2 = at[static_cast<int64_t>(ty) * tiles_x + tx]++;
+          ids[e2] = g;
+          if (gslot) gslot[j++] = e2;
+        }
+    }
+  });
+  if (gstart) gstart[m] = area[pm];
   lists.offsets = offsets;
   lists.ids = ids;
   lists.gstart = gstart;
@@ -708,8 +779,8 @@ void Forward(int64_t n, int64_t F_, int W, int H, const T* means2d, const T* con
   const int tiles_x = (W + kTile - 1) / kTile, tiles_y = (H + kTile - 1) / kTile;
   ScratchLease scratch;
   scratch->tile.resize(std::max<size_t>(scratch->tile.size(), pool.threads()));
-  DepthOrder<T>(n, depths, rects, tiles_x, tiles_y, order, &*scratch);
-  const TileLists lists = BuildTileLists(order, n, rects, tiles_x, tiles_y, *scratch, false);
+  DepthOrder<T>(n, depths, rects, tiles_x, tiles_y, order, &*scratch, pool);
+  const TileLists lists = BuildTileLists(order, n, rects, tiles_x, tiles_y, *scratch, false, pool);
   const Splat<T>* splats = PrepareSplats(n, means2d, conics, opac, rects, W, H, *scratch, pool, feats, F);
   std::fill(n_touched, n_touched + n, 0);
 
@@ -828,7 +899,7 @@ void Backward(int64_t n, int64_t F_, int W, int H, const T* means2d, const T* co
   const int tiles_x = (W + kTile - 1) / kTile, tiles_y = (H + kTile - 1) / kTile;
   ScratchLease scratch;
   scratch->tile.resize(std::max<size_t>(scratch->tile.size(), pool.threads()));
-  const TileLists lists = BuildTileLists(order, n, rects, tiles_x, tiles_y, *scratch, true);
+  const TileLists lists = BuildTileLists(order, n, rects, tiles_x, tiles_y, *scratch, true, pool);
   const Splat<T>* splats = PrepareSplats(n, means2d, conics, opac, rects, W, H, *scratch, pool, feats, F);
   const int64_t tiles = static_cast<int64_t>(tiles_x) * tiles_y;
   const int64_t stride = 6 + F;  // mx, my, a, b, c, o, feats...
@@ -1027,7 +1098,7 @@ void Jvp(int64_t n, int64_t F_, int64_t K, int W, int H, const T* means2d, const
   const int tiles_x = (W + kTile - 1) / kTile, tiles_y = (H + kTile - 1) / kTile;
   ScratchLease scratch;
   scratch->tile.resize(std::max<size_t>(scratch->tile.size(), pool.threads()));
-  const TileLists lists = BuildTileLists(order, n, rects, tiles_x, tiles_y, *scratch, false);
+  const TileLists lists = BuildTileLists(order, n, rects, tiles_x, tiles_y, *scratch, false, pool);
   const Splat<T>* splats = PrepareSplats(n, means2d, conics, opac, rects, W, H, *scratch, pool);
 
   // Per Gaussian and tangent, d power as a polynomial in (dx, dy):

@@ -420,11 +420,14 @@ def test_backward_is_deterministic():
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
 
-def test_results_do_not_depend_on_thread_count(monkeypatch):
+@pytest.mark.parametrize("n", [400, 20000])
+def test_results_do_not_depend_on_thread_count(monkeypatch, n):
     """Tiles are handed out dynamically, yet forward, backward and JVP are bit for bit the
     same on 1, 2 or 3 threads: each (tile, Gaussian) pair has its own gradient slot and the
-    slots are summed per Gaussian in tile order (UDGS_NUM_THREADS is read on every call)."""
-    scene = random_scene(32, n=400, dtype=np.float32, spread=1.5)
+    slots are summed per Gaussian in tile order (UDGS_NUM_THREADS is read on every call).
+    With 20000 Gaussians the depth sort and the tile lists are built in pieces too (8192 or
+    more per piece), which must give the serial order."""
+    scene = random_scene(32, n=n, dtype=np.float32, spread=1.5)
     w = _weights(32, jnp.float32)
     args = (*scene, jnp.zeros(6, jnp.float32), jnp.eye(4, dtype=jnp.float32))
     g = jax.jit(jax.grad(functools.partial(_loss, render, w), argnums=(0, 1, 3, 4, 5)))

@@ -8,6 +8,7 @@
 //   python ffi/bench/dump_scene.py /tmp/scene.bin            # bench_render's 640x480, 50k scene
 //   UDGS_NUM_THREADS=1 valgrind --tool=callgrind /tmp/harness /tmp/scene.bin profile
 //   /tmp/harness /tmp/scene.bin time 20                      # wall-clock medians
+//   /tmp/harness /tmp/scene.bin phases 20                    # ... of sort, binning, splat set-up
 //   /tmp/harness /tmp/scene.bin dump /tmp/out.bin             # all outputs, for ffi/bench/compare.py
 //
 // "profile" runs each phase once between callgrind dumps (CALLGRIND_DUMP_STATS_AT), so that
@@ -134,6 +135,29 @@ int main(int argc, char** argv) {
     auto put = [&](const auto& v) { fwrite(v.data(), sizeof(v[0]), v.size(), o); };
     put(out), put(final_t), put(last), put(touched), put(gm), put(gc), put(go), put(gf), put(d_out), put(d_alpha);
     fclose(o);
+  } else if (mode == "phases") {  // wall-clock medians of the serial set-up phases (current kernel)
+    const int reps = argc > 3 ? std::atoi(argv[3]) : 20;
+    udgs::Scratch scratch;
+    std::vector<int32_t> order2(n);
+    auto med = [&](auto&& fn) {
+      std::vector<double> ts;
+      for (int r = 0; r < reps; ++r) {
+        auto t0 = std::chrono::steady_clock::now();
+        fn();
+        ts.push_back(std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
+      }
+      return Median(ts);
+    };
+    const double sort = med([&] {
+      udgs::DepthOrder<float>(n, depths.data(), rects.data(), tiles_x, tiles_y, order2.data(), &scratch);
+    });
+    const double bin = med([&] { udgs::BuildTileLists(order.data(), n, rects.data(), tiles_x, tiles_y, scratch, false); });
+    const double bin_g = med([&] { udgs::BuildTileLists(order.data(), n, rects.data(), tiles_x, tiles_y, scratch, true); });
+    const double prep = med([&] {
+      udgs::PrepareSplats(n, means2d.data(), conics.data(), opac.data(), rects.data(), W, H, scratch, udgs::Pool(),
+                          feats.data(), F);
+    });
+    printf("sort %.3f ms  binning %.3f ms  binning+slots %.3f ms  prepare %.3f ms\n", sort, bin, bin_g, prep);
   } else {
     const int reps = argc > 3 ? std::atoi(argv[3]) : 20;
     auto timeit = [&](auto&& fn) {
