@@ -49,6 +49,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from udgs_jax.geometry import Camera
+from udgs_jax.splatting import components
 
 
 #: A grey-level variance floor (std 0.01) in ZNCC's denominator, so that a nearly flat window
@@ -110,8 +111,12 @@ def _zncc_cost(ref_stats, warped, inside, r: int, eps: float):
     window's samples that fall inside the source. ``ref_stats``: (R, R^2) for masking."""
     R, R2 = ref_stats
     m = inside.astype(warped.dtype)
-    # warped is 0 outside: its sums need no mask
-    n, sr, srr, ss, sss, srs = box_sum(jnp.stack([m, m * R, m * R2, warped, warped * warped, warped * R]), r)
+    # warped is 0 outside: its sums need no mask. The six maps are stacked by
+    # components.stack, a custom call on the CPU: with jnp.stack, XLA fused the warp (the
+    # bilinear gathers) into the window sums, evaluated once per window tap, and one
+    # hypothesis cost 8.7 ms instead of 5.5 (320x240, 3 sources).
+    maps = jnp.moveaxis(components.stack([m, m * R, m * R2, warped, warped * warped, warped * R]), -1, 0)
+    n, sr, srr, ss, sss, srs = box_sum(maps, r)
     nn = jnp.maximum(n, 1.0)
     cov = srs - sr * ss / nn
     vr = srr - sr * sr / nn

@@ -410,13 +410,16 @@ MONOCULAR: dict[str, Any] = {
     "insert_depth_err": 0.25,
     # colour carries more of Eq. 10 (measured on fr3_teddy 60 frames: 5.53 -> 4.02 cm)
     "lambda_color": 0.8,
-    # the mapping schedule all of the above was measured with (the sensor default's 10 / 0
-    # is faster, but was not measured with a network's prior)
-    "map_iters_kf": 20,
-    "map_iters_frame": 1,
-    # all of the above was measured with Adam tracking, whose geometric term takes geo_kernel
-    # (Gauss-Newton's is Huber): the monocular runs keep it
-    "track_method": "adam",
+    # Gauss-Newton tracking (with the camera's rolling shutter, as for sensor depth) and the
+    # sensor default's mapping schedule (10 iterations per keyframe, none per frame), against
+    # Adam with 20 / 1, FastDepth, 320x240 (experiments/results/multiview.md, last section):
+    # fr1_xyz 0.58 -> 0.35 cm ATE Sim(3), 24.6 -> 25.4 dB; fr3_teddy 200 frames 111 -> 187
+    # frames posed, 7.9 -> 5.6 cm over the 110 frames both posed, 0.37 -> 0.64 FPS
+    "track_method": "gn",
+    # a network's prior seeds more Gaussians than sensor depth (fr1_xyz: 13.7k + 3.5k by the
+    # second keyframe, 28-30k at the end; fr3_teddy 84-160k), so the map starts at the
+    # capacity it reaches anyway: one compilation of each step less (fr1_xyz 24.0 -> 13.2 s)
+    "capacity": 65536,
 }
 
 

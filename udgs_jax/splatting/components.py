@@ -15,7 +15,8 @@ problem). It is linear, with :func:`unstack` (slices) as its transpose, so ``jvp
 ``grad``, ``linearize`` and ``vmap`` work as for ``jnp.stack``. :func:`unstack` is the
 slicing the other way, with :func:`stack` as *its* transpose, so that the backward pass,
 which sums the gradients of the components into the ``[N, 3]`` gradient of an input,
-meets the same boundary.
+meets the same boundary. The depth sweep (:mod:`udgs_jax.depth.multiview`) stacks its
+ZNCC window maps with it for the same reason.
 """
 from __future__ import annotations
 
