@@ -295,21 +295,22 @@ inline V And(M m, V v) {
 }
 
 // 2^y for y <= 0 (0 where y > 0, which the callers skip like a faint splat). float:
-// 2^n * p(f) with n = round(y), |f| <= 1/2 and the degree-6 Taylor polynomial of
-// 2^f = e^(f ln 2) (relative error ~1.2e-7, float epsilon), branch-free on whole vectors;
-// libm's exp2f does not vectorise. n comes from the low bits of the rounding addition.
+// 2^n * p(f) with n = round(y), |f| <= 1/2 and p a degree-5 polynomial fitted to 2^f for
+// the least maximum relative error with p(0) = 1 exactly (1.9e-7 evaluated in float, about
+// float epsilon; the degree-6 Taylor polynomial it replaced had 2.4e-7 and one more
+// multiply-add per window), branch-free on whole vectors; libm's exp2f does not vectorise.
+// n comes from the low bits of the rounding addition.
 // double keeps std::exp2 per lane, which the float64 gradient checks hold to 1e-12.
 inline f32x8 Exp2NonPositive(f32x8 y) {
   const i32x8 pos = y > 0.0f;
   y = y < -125.0f ? Bcast<f32x8>(-125.0f) : y;
   const f32x8 z = y + 12582912.0f;  // 1.5 2^23: round to nearest, n in the low mantissa bits
   const f32x8 f = y - (z - 12582912.0f);
-  f32x8 p = Bcast<f32x8>(1.5403530393381609e-4f);
-  p = p * f + 1.3333558146428443e-3f;
-  p = p * f + 9.6181291076284772e-3f;
-  p = p * f + 5.5504108664821580e-2f;
-  p = p * f + 2.4022650695910071e-1f;
-  p = p * f + 6.9314718055994531e-1f;
+  f32x8 p = Bcast<f32x8>(1.3219461543485522e-3f);
+  p = p * f + 9.6716992557048798e-3f;
+  p = p * f + 5.5508900433778763e-2f;
+  p = p * f + 2.4022237956523895e-1f;
+  p = p * f + 6.9314688444137573e-1f;
   p = p * f + 1.0f;
   // z's bits are 0x4B400000 + n; shifted by 23 the constant part drops out.
   const i32x8 bits = ((i32x8)z + 127) << 23;
