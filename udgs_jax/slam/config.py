@@ -410,14 +410,18 @@ MONOCULAR: dict[str, Any] = {
     "insert_depth_err": 0.25,
     # colour carries more of Eq. 10 (measured on fr3_teddy 60 frames: 5.53 -> 4.02 cm)
     "lambda_color": 0.8,
-    # Gauss-Newton tracking (with the camera's rolling shutter, as for sensor depth) and the
-    # sensor default's mapping schedule (10 iterations per keyframe, none per frame), against
-    # Adam with 20 / 1, FastDepth, 320x240 (experiments/results/multiview.md, last section):
-    # fr1_xyz 0.58 -> 0.35 cm ATE Sim(3), 24.6 -> 25.4 dB; fr3_teddy 200 frames 111 -> 187
-    # frames posed, 7.9 -> 5.6 cm over the 110 frames both posed, 0.37 -> 0.64 FPS
+    # Gauss-Newton tracking (with the camera's rolling shutter, as for sensor depth), against
+    # Adam at 320x240 (experiments/results/multiview.md, last section): fr1_xyz FastDepth
+    # 0.58 -> 0.34 cm ATE Sim(3), 0.68 -> 0.76 FPS; fr3_teddy 200 frames, simulated
+    # UniDepth-class prior, 2.63 -> 2.11 cm; fr3_teddy FastDepth fails with both (GN poses
+    # 175-187 frames where Adam posed 111)
     "track_method": "gn",
+    # 20 mapping iterations per keyframe and 1 per frame: the sensor default's 10 / 0 let the
+    # map grow 1.6x and lost 1.6 cm on fr3_teddy with the simulated UniDepth-class prior
+    "map_iters_kf": 20,
+    "map_iters_frame": 1,
     # a network's prior seeds more Gaussians than sensor depth (fr1_xyz: 13.7k + 3.5k by the
-    # second keyframe, 28-30k at the end; fr3_teddy 84-160k), so the map starts at the
+    # second keyframe, 28-30k at the end; fr3_teddy 100-160k), so the map starts at the
     # capacity it reaches anyway: one compilation of each step less (fr1_xyz 24.0 -> 13.2 s)
     "capacity": 65536,
 }
