@@ -20,7 +20,8 @@ import pytest
 from udgs_jax import gaussians as G
 from udgs_jax.geometry import retract, se3_exp, so3_log
 from udgs_jax.slam import SlamConfig, init_state, prepare_frame, track_step
-from udgs_jax.slam.losses import huber_cost, huber_weights, rgb_gradient_mask, tracking_loss, tracking_residuals
+from udgs_jax.slam.losses import (cauchy_cost, huber_cost, rgb_gradient_mask, robust_cost, robust_weights,
+                                  tracking_loss, tracking_residuals)
 from udgs_jax.slam.tracking import gn_system, huber_thresholds, linearize_pose, lm_step
 from udgs_jax.splatting import render
 from udgs_jax.splatting.projection import project, project_pose_tangents
@@ -237,11 +238,14 @@ def test_residuals_sum_to_tracking_loss(x64):
     np.testing.assert_allclose(float(huber_cost(r, c, 1e-9)), float(loss), rtol=1e-6)
 
 
-def test_gn_step_equals_dense_normal_equations(x64):
+@pytest.mark.parametrize("kernel", ["l1", "cauchy"])
+def test_gn_step_equals_dense_normal_equations(x64, kernel):
     """The 8x8 system from forward mode + analytic exposure columns equals the one built from
-    a dense reverse-mode Jacobian of the residual function w.r.t. [tau, a, b]."""
+    a dense reverse-mode Jacobian of the residual function w.r.t. [tau, a, b] (Huber on every
+    channel, or with geo_kernel 'cauchy' a Cauchy depth channel)."""
     sc, fr, mask, T0 = _tiny_problem(cam=MICRO_CAM)
-    cfg = SlamConfig(lambda_color=0.4, track_huber=2.0)
+    cfg = SlamConfig(lambda_color=0.4, track_huber=2.0, geo_kernel=kernel)
+    cauchy = kernel == "cauchy"
     ex0 = jnp.asarray([0.01, 0.0])
     sys_ = jax.jit(gn_system, static_argnums=(1, 6))(sc, MICRO_CAM, T0, ex0, fr, mask, cfg)
 
@@ -257,14 +261,14 @@ def test_gn_step_equals_dense_normal_equations(x64):
     J = jax.jit(jax.jacrev(lambda p: residuals(p)[0]))(p0)  # [H, W, 4, 8]
     k = huber_thresholds(r, c, cfg)
     np.testing.assert_allclose(np.asarray(sys_.k), np.asarray(k), rtol=1e-12)
-    w = huber_weights(r, c, k)
+    w = robust_weights(r, c, k, cauchy)
     Jf = J.reshape(-1, 8)
     H = Jf.T @ (w.reshape(-1, 1) * Jf)
     g = Jf.T @ (w * r).reshape(-1)
     scale = float(jnp.abs(H).max())
     np.testing.assert_allclose(np.asarray(sys_.H), np.asarray(H), rtol=1e-8, atol=1e-11 * scale)
     np.testing.assert_allclose(np.asarray(sys_.g), np.asarray(g), rtol=1e-8, atol=1e-11 * float(jnp.abs(g).max()))
-    np.testing.assert_allclose(float(sys_.cost), float(huber_cost(r, c, k)), rtol=1e-12)
+    np.testing.assert_allclose(float(sys_.cost), float(robust_cost(r, c, k, cauchy)), rtol=1e-12)
     for mu in (0.0, 1e-2):
         d = jnp.diag(H)
         d = jnp.maximum(d, 1e-6 * d.max())
@@ -274,4 +278,23 @@ def test_gn_step_equals_dense_normal_equations(x64):
     # and the undamped step lowers the cost it models
     step = lm_step(sys_.H, sys_.g, 0.0)
     r1, c1 = residuals(step)
-    assert float(huber_cost(r1, c1, k)) < float(sys_.cost)
+    assert float(robust_cost(r1, c1, k, cauchy)) < float(sys_.cost)
+
+
+@pytest.mark.parametrize("cauchy", [False, True])
+def test_robust_weights_are_the_cost_gradient_over_r(x64, cauchy):
+    """IRLS: ``weights * r`` is the gradient of the robust cost w.r.t. ``r`` (Huber, and the
+    Cauchy depth channel); Cauchy has Huber's quadratic core near 0 and a falling influence."""
+    rng = np.random.default_rng(3)
+    r = jnp.asarray(rng.normal(0, 0.2, (7, 5, 4)))
+    c = jnp.asarray(rng.uniform(0, 1, (7, 5, 4)))
+    k = jnp.asarray([0.05, 0.07, 0.06, 0.1])
+    g = jax.grad(lambda x: robust_cost(x, c, k, cauchy))(r)
+    np.testing.assert_allclose(np.asarray(g), np.asarray(robust_weights(r, c, k, cauchy) * r), rtol=1e-10, atol=1e-14)
+    small = jnp.full((1, 4), 1e-4)
+    one = jnp.ones((1, 4))
+    np.testing.assert_allclose(float(cauchy_cost(small[..., 3], one[..., 3], k[3])),
+                               float(huber_cost(small[..., 3], one[..., 3], k[3])), rtol=1e-6)
+    far = jnp.asarray([10.0, 100.0])  # 100 and 1000 thresholds away
+    infl = jax.vmap(jax.grad(lambda x: cauchy_cost(x, 1.0, 0.1)))(far)
+    assert float(infl[1]) < float(infl[0]) < 0.02

@@ -32,7 +32,7 @@ prior_conf: none
 prior_conf_tau: 0.1
 # Set the colour/depth weight per frame by the prior's reliability q (mean confidence on opaque map pixels): the depth term weighs (1 - lambda_color) q (needs prior_conf 'map').
 lambda_adapt: false
-# Robust kernel of the geometric term in tracking (Adam) and mapping: 'l1' (the paper), 'huber' or 'cauchy', both with the threshold geo_kernel_scale x the target depth (slope 1 beyond it for Huber; Cauchy's influence falls off beyond it).
+# Robust kernel of the geometric term in tracking (Adam) and mapping: 'l1' (the paper), 'huber' or 'cauchy', both with the threshold geo_kernel_scale x the target depth (slope 1 beyond it for Huber; Cauchy's influence falls off beyond it). Gauss-Newton tracking keeps its own scale-adaptive thresholds and takes 'cauchy' as a Cauchy depth channel (Huber otherwise).
 geo_kernel: l1
 # Threshold of geo_kernel as a fraction of the target depth.
 geo_kernel_scale: 0.05

@@ -40,7 +40,8 @@ DOCS: dict[str, str] = {
     "opaque map pixels): the depth term weighs (1 - lambda_color) q (needs prior_conf 'map').",
     "geo_kernel": "Robust kernel of the geometric term in tracking (Adam) and mapping: 'l1' (the paper), "
     "'huber' or 'cauchy', both with the threshold geo_kernel_scale x the target depth (slope 1 beyond it "
-    "for Huber; Cauchy's influence falls off beyond it).",
+    "for Huber; Cauchy's influence falls off beyond it). Gauss-Newton tracking keeps its own scale-adaptive "
+    "thresholds and takes 'cauchy' as a Cauchy depth channel (Huber otherwise).",
     "geo_kernel_scale": "Threshold of geo_kernel as a fraction of the target depth.",
     # -- tracking -----------------------------------------------------------------------
     "track_iters": "Maximum Adam iterations per frame in tracking (0 disables tracking with either method: "
@@ -405,9 +406,12 @@ MONOCULAR: dict[str, Any] = {
     # 2.5 cm and 23.7 -> 27.5 dB, fr1_xyz 0.56 -> 0.52 cm and 20.5 -> 23.8 dB; over all 200
     # fr3_teddy frames a failure with it and without it, 19.4 against 17.8 cm)
     "kf_depth_mvs": True,
-    # seed new Gaussians only where the prior disagrees with the map by > 25 % (at 10 % the
-    # map grew to 2.5-4x the sensor run's: every frame's shape error looked like new surface)
-    "insert_depth_err": 0.25,
+    # seed new Gaussians only where the prior disagrees with the map by > 35 % (at 10 % the
+    # map grew to 2.5-4x the sensor run's: every frame's shape error looked like new surface;
+    # 0.25 -> 0.35 with GN tracking: fr3_teddy 200 frames, simulated UniDepth-class prior,
+    # 2.11 -> 1.96 cm and 102k -> 86k Gaussians; fr1_xyz FastDepth 0.344 -> 0.336 cm,
+    # 29.7k -> 24.6k, -0.3 dB; experiments/results/multiview.md, last section)
+    "insert_depth_err": 0.35,
     # colour carries more of Eq. 10 (measured on fr3_teddy 60 frames: 5.53 -> 4.02 cm)
     "lambda_color": 0.8,
     # Gauss-Newton tracking (with the camera's rolling shutter, as for sensor depth), against

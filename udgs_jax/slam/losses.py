@@ -135,6 +135,37 @@ def huber_weights(r: jnp.ndarray, c: jnp.ndarray, k: jnp.ndarray) -> jnp.ndarray
     return c / jnp.maximum(jnp.abs(r), k)
 
 
+def cauchy_cost(r: jnp.ndarray, c: jnp.ndarray, k: jnp.ndarray) -> jnp.ndarray:
+    """``sum c (k / 2) log(1 + (r / k)^2)``: the Cauchy (Lorentzian) cost with the same
+    quadratic core ``r^2 / (2k)`` as :func:`huber_cost` near 0, whose influence falls off
+    beyond ``k`` instead of staying at slope 1: a residual many thresholds away (a depth
+    prior that is grossly wrong there) pulls almost nothing."""
+    return jnp.sum(c * 0.5 * k * jnp.log1p((r / k) ** 2))
+
+
+def cauchy_weights(r: jnp.ndarray, c: jnp.ndarray, k: jnp.ndarray) -> jnp.ndarray:
+    """IRLS weights of :func:`cauchy_cost`: ``c k / (k^2 + r^2)`` (``weights * r`` is its
+    gradient w.r.t. ``r``)."""
+    return c * k / (k * k + r * r)
+
+
+def robust_cost(r: jnp.ndarray, c: jnp.ndarray, k: jnp.ndarray, cauchy_depth: bool = False) -> jnp.ndarray:
+    """Gauss-Newton tracking's cost of ``r, c [..., 4]`` (colour x3, depth) at thresholds
+    ``k [4]``: Huber on every channel, or with ``cauchy_depth`` (``geo_kernel='cauchy'``,
+    the monocular overlay's) Cauchy on the depth channel."""
+    if not cauchy_depth:
+        return huber_cost(r, c, k)
+    return huber_cost(r[..., :3], c[..., :3], k[:3]) + cauchy_cost(r[..., 3], c[..., 3], k[3])
+
+
+def robust_weights(r: jnp.ndarray, c: jnp.ndarray, k: jnp.ndarray, cauchy_depth: bool = False) -> jnp.ndarray:
+    """IRLS weights ``[..., 4]`` of :func:`robust_cost`."""
+    if not cauchy_depth:
+        return huber_weights(r, c, k)
+    return jnp.concatenate([huber_weights(r[..., :3], c[..., :3], k[:3]),
+                            cauchy_weights(r[..., 3:], c[..., 3:], k[3:])], -1)
+
+
 def _gaussian_window(size: int = 11, sigma: float = 1.5) -> np.ndarray:
     x = np.arange(size, dtype=np.float64) - (size - 1) / 2
     g = np.exp(-0.5 * (x / sigma) ** 2)

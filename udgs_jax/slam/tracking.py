@@ -6,7 +6,9 @@ constant-velocity prediction (``track_method``):
 
 * ``'gn'``: Levenberg-Marquardt on the per-pixel residuals of Eq. 10
   (:func:`~udgs_jax.slam.losses.tracking_residuals`) under a Huber cost whose L1 tail is
-  the tracking loss itself (IRLS weights, a scale-adaptive threshold). Each iteration is
+  the tracking loss itself (IRLS weights, a scale-adaptive threshold; with
+  ``geo_kernel='cauchy'`` the depth channel's is Cauchy, whose pull falls off beyond the
+  threshold, as in the monocular overlay's Adam loss). Each iteration is
   one linearisation: forward mode through ``render`` gives the six pose-tangent images in
   one kernel pass (the projection's tangents written out, ``project_pose_tangents``), the
   exposure derivatives are analytic (autodiff of the cheap residual function), and the
@@ -34,7 +36,7 @@ import optax
 from udgs_jax.gaussians import activate
 from udgs_jax.geometry import Camera, make_pose, pose_inverse, quat_to_rotmat, retract, rotmat_to_quat, se3_log
 from udgs_jax.slam.config import SlamConfig
-from udgs_jax.slam.losses import huber_cost, huber_weights, rgb_gradient_mask, tracking_loss, tracking_residuals
+from udgs_jax.slam.losses import rgb_gradient_mask, robust_cost, robust_weights, tracking_loss, tracking_residuals
 from udgs_jax.slam.state import FrameData, SlamState
 from udgs_jax.splatting import rasterize, render
 from udgs_jax.splatting.projection import LOW_PASS, block_low_pass, project_pose_tangents
@@ -333,10 +335,11 @@ def residual_jacobian(images, d_images, exposure, fr: FrameData, rgb_mask, cfg: 
     return jnp.where(ok, r, 0.0), c, jnp.where(ok[None], J, 0.0)
 
 
-def normal_equations(r, c, J, k):
-    """``(H [P, P], g [P])`` of the Huber cost at thresholds ``k`` (IRLS): ``J^T W J`` and
-    ``J^T W r`` with ``W = huber_weights``; ``J [P, ...]`` stacks the residual derivatives."""
-    w = huber_weights(r, c, k)
+def normal_equations(r, c, J, k, cauchy_depth: bool = False):
+    """``(H [P, P], g [P])`` of the robust cost at thresholds ``k`` (IRLS): ``J^T W J`` and
+    ``J^T W r`` with ``W = robust_weights`` (Huber; Cauchy on depth with ``cauchy_depth``);
+    ``J [P, ...]`` stacks the residual derivatives."""
+    w = robust_weights(r, c, k, cauchy_depth)
     Jf = J.reshape(J.shape[0], -1)
     return (Jf * w.reshape(-1)) @ Jf.T, Jf @ (w * r).reshape(-1)
 
@@ -377,9 +380,10 @@ def gn_system(gs, cam: Camera, T: jnp.ndarray, exposure: jnp.ndarray, fr: FrameD
             images, d_images = rolling_shutter(images, d_images, se3_log(T @ pose_inverse(T_prev)), R)
     r, c, J = residual_jacobian(images, d_images, exposure, fr, rgb_mask, cfg)
     k = huber_thresholds(r, c, cfg, huber_mult)
-    H, g = normal_equations(r, c, J, k)
-    cost = huber_cost(r, c, k)
-    cost_ref = cost if k_ref is None else huber_cost(r, c, k_ref)
+    cauchy = cfg.geo_kernel == "cauchy"  # the geometric term's kernel, as in Adam's loss
+    H, g = normal_equations(r, c, J, k, cauchy)
+    cost = robust_cost(r, c, k, cauchy)
+    cost_ref = cost if k_ref is None else robust_cost(r, c, k_ref, cauchy)
     return GNSystem(H, g, k, cost, cost_ref, jnp.sum(c * jnp.abs(r)))
 
 
