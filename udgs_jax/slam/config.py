@@ -408,17 +408,18 @@ MONOCULAR: dict[str, Any] = {
     "kf_depth_mvs": True,
     # seed new Gaussians only where the prior disagrees with the map by > 35 % (at 10 % the
     # map grew to 2.5-4x the sensor run's: every frame's shape error looked like new surface;
-    # 0.25 -> 0.35 with GN tracking: fr3_teddy 200 frames, simulated UniDepth-class prior,
+    # 0.25 -> 0.35 with GN tracking (Huber depth channel): fr3_teddy 200 frames, simulated prior,
     # 2.11 -> 1.96 cm and 102k -> 86k Gaussians; fr1_xyz FastDepth 0.344 -> 0.336 cm,
     # 29.7k -> 24.6k, -0.3 dB; experiments/results/multiview.md, last section)
     "insert_depth_err": 0.35,
     # colour carries more of Eq. 10 (measured on fr3_teddy 60 frames: 5.53 -> 4.02 cm)
     "lambda_color": 0.8,
-    # Gauss-Newton tracking (with the camera's rolling shutter, as for sensor depth), against
-    # Adam at 320x240 (experiments/results/multiview.md, last section): fr1_xyz FastDepth
-    # 0.58 -> 0.34 cm ATE Sim(3), 0.68 -> 0.76 FPS; fr3_teddy 200 frames, simulated
-    # UniDepth-class prior, 2.63 -> 2.11 cm; fr3_teddy FastDepth fails with both (GN poses
-    # 175-187 frames where Adam posed 111)
+    # Gauss-Newton tracking (with the camera's rolling shutter, as for sensor depth, and
+    # geo_kernel's Cauchy depth channel) against Adam, 320x240 (experiments/results/
+    # multiview.md, last section): fr1_xyz FastDepth 0.58 -> 0.34 cm ATE Sim(3); fr3_teddy
+    # FastDepth the same over the first 60 frames (2.72 -> 2.78 cm; with a Huber depth channel
+    # GN had 3.97), both breaking down after frame 80; fr3_teddy 200 frames with the simulated
+    # UniDepth-class prior 2.63 -> 2.56 cm, 106k -> 88k Gaussians, 0.77 -> 0.99 FPS
     "track_method": "gn",
     # 20 mapping iterations per keyframe and 1 per frame: the sensor default's 10 / 0 let the
     # map grow 1.6x and lost 1.6 cm on fr3_teddy with the simulated UniDepth-class prior
