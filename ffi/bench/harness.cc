@@ -56,6 +56,18 @@ double Median(std::vector<double> v) {
   return v[v.size() / 2];
 }
 
+// The median wall-clock milliseconds of `reps` calls of fn.
+template <typename Fn>
+double MedianMs(int reps, Fn&& fn) {
+  std::vector<double> ts;
+  for (int r = 0; r < reps; ++r) {
+    auto t0 = std::chrono::steady_clock::now();
+    fn();
+    ts.push_back(std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
+  }
+  return Median(ts);
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -139,15 +151,7 @@ int main(int argc, char** argv) {
     const int reps = argc > 3 ? std::atoi(argv[3]) : 20;
     udgs::Scratch scratch;
     std::vector<int32_t> order2(n);
-    auto med = [&](auto&& fn) {
-      std::vector<double> ts;
-      for (int r = 0; r < reps; ++r) {
-        auto t0 = std::chrono::steady_clock::now();
-        fn();
-        ts.push_back(std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
-      }
-      return Median(ts);
-    };
+    auto med = [&](auto&& fn) { return MedianMs(reps, fn); };
     const double sort = med([&] {
       udgs::DepthOrder<float>(n, depths.data(), rects.data(), tiles_x, tiles_y, order2.data(), &scratch);
     });
@@ -160,15 +164,7 @@ int main(int argc, char** argv) {
     printf("sort %.3f ms  binning %.3f ms  binning+slots %.3f ms  prepare %.3f ms\n", sort, bin, bin_g, prep);
   } else {
     const int reps = argc > 3 ? std::atoi(argv[3]) : 20;
-    auto timeit = [&](auto&& fn) {
-      std::vector<double> ts;
-      for (int r = 0; r < reps; ++r) {
-        auto t0 = std::chrono::steady_clock::now();
-        fn();
-        ts.push_back(std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
-      }
-      return Median(ts);
-    };
+    auto timeit = [&](auto&& fn) { return MedianMs(reps, fn); };
     printf("forward %.2f ms  backward %.2f ms  jvp(K=%ld) %.2f ms\n", timeit(forward), timeit(backward), long(K),
            timeit(jvp));
   }

@@ -426,7 +426,7 @@ MONOCULAR: dict[str, Any] = {
     "map_iters_kf": 20,
     "map_iters_frame": 1,
     # a network's prior seeds more Gaussians than sensor depth (fr1_xyz: 13.7k + 3.5k by the
-    # second keyframe, 28-30k at the end; fr3_teddy 100-160k), so the map starts at the
+    # second keyframe, 25-30k at the end; fr3_teddy 86-160k), so the map starts at the
     # capacity it reaches anyway: one compilation of each step less (fr1_xyz 24.0 -> 13.2 s)
     "capacity": 65536,
 }
