@@ -29,7 +29,7 @@
 // SIMD: for a given Gaussian the pixels of a tile row are independent in all three passes
 // (the order dependence is along the Gaussian list, per pixel), so each pass works on
 // 8-pixel windows of a tile row as vectors, with the per-pixel conditions (open, stopped,
-// last contributor) as lane masks and selects instead of branches; where every input of a
+// blend bound) as lane masks and selects instead of branches; where every input of a
 // splat is finite the masks zero its contribution instead (a NaN or inf takes the exact,
 // selecting path, so that it only reaches the pixels it is blended into). The vectors are
 // GCC/Clang generic vectors: the compiler lowers one 8-lane float vector to one AVX
@@ -791,18 +791,23 @@ void Forward(int64_t n, int64_t F_, int W, int H, const T* means2d, const T* con
     const int x0 = tx * kTile, y0 = ty * kTile;
     const int x1 = std::min(x0 + kTile, W) - 1, y1 = std::min(y0 + kTile, H) - 1;
     const int npix = (x1 - x0 + 1) * (y1 - y0 + 1);
-    // Tile state, pixel p = row * 16 + column; features [F][p]. trans is negated once a
-    // pixel has stopped (T >= 1e-4 > 0 while it is open), and is -1 outside the image.
-    alignas(64) T trans[kTilePixels];
-    alignas(64) MI last_k[kTilePixels];
+    // Tile state, pixel p = row * 16 + column; features [F][p]. trans is T while a pixel is
+    // open (T >= 1e-4 then) and 0 once it has stopped or outside the image, so that a
+    // stopped pixel takes w = alpha T = 0 from every later splat without a mask of its own;
+    // t_stop keeps the T it stopped at (0 elsewhere) and stop_k the list position of the
+    // splat it stopped before (the list's length while it has not). The backward and the
+    // JVP take pixel p's contributions to be the splats before stop_k[p] with alpha >= 1/255.
+    alignas(64) T trans[kTilePixels], t_stop[kTilePixels];
+    alignas(64) MI stop_k[kTilePixels];
     TileBuffer<T, (kF > 0 ? kF : 1) * kTilePixels> acc(*scratch, worker, F * kTilePixels);
-    for (int p = 0; p < kTilePixels; ++p) trans[p] = (p % kTile <= x1 - x0 && p / kTile <= y1 - y0) ? T(1) : T(-1);
-    std::fill(last_k, last_k + kTilePixels, MI(0));
+    for (int p = 0; p < kTilePixels; ++p) trans[p] = (p % kTile <= x1 - x0 && p / kTile <= y1 - y0) ? T(1) : T(0);
+    const int64_t begin = lists.offsets[tile], end = lists.offsets[tile + 1];
+    std::fill(t_stop, t_stop + kTilePixels, T(0));
+    std::fill(stop_k, stop_k + kTilePixels, static_cast<MI>(end - begin));
     std::fill(acc.p, acc.p + F * kTilePixels, T(0));
     int64_t ndone = 0;
     WindowList<T> wl;
 
-    const int64_t begin = lists.offsets[tile], end = lists.offsets[tile + 1];
     for (int64_t k = begin; k < end && ndone < npix; ++k) {
       const int32_t g = lists.ids[k];
       if (k + 2 < end) {  // the splat after next's data, random in memory
@@ -815,62 +820,73 @@ void Forward(int64_t n, int64_t F_, int W, int H, const T* means2d, const T* con
       const uint32_t windows = BuildWindows(s, x0, y0, wl);
       if (!windows) continue;
       const T* f = feats + g * F;
-      const M kth = Bcast<M>(static_cast<MI>(k - begin + 1));
       M hits = {};  // lane counts (masks are -1), summed once per splat
       T* const accp = acc.p;
       V fv[kF > 0 ? kF : 1];  // the features as vectors (kF = 4; generic F reads f)
       for (int j = 0; j < kF; ++j) fv[j] = Bcast<V>(f[j]);
-      auto blend_windows = [&](auto exact_tag) {
-        constexpr bool kExact = decltype(exact_tag)::value;
+      // Pixels that stop at this splat (rare): they keep T and the list position.
+      auto record_stops = [&](int p, M stop, V t) {
+        ndone -= HSum(stop);
+        Store(t_stop + p, stop ? t : Load<V>(t_stop + p));
+        Store(stop_k + p, stop ? Bcast<M>(static_cast<MI>(k - begin)) : Load<M>(stop_k + p));
+      };
+      if (s.finite) {
+        // alpha is finite on every pixel: a too faint alpha is made 0, which blends nothing
+        // (w = 0, T unchanged), and T = 0 does the same for a stopped pixel or one outside
+        // the image. Adding f * 0 leaves the other pixels as they were.
+        for (uint32_t m = windows; m; m &= m - 1) {
+          const int i = __builtin_ctz(m);
+          const Window<T> win = EvalWindow(s, wl, i);
+          const int p = wl.p[i];
+          const V raw = Min<T>(s.o * win.gauss, T(kMaxAlpha));
+          const V alpha = And(~(raw < T(kMinAlpha)), raw);
+          const V t = Load<V>(trans + p);
+          const V w = alpha * t;
+          const V test_t = t - w;  // T (1 - alpha)
+          const M stop = (test_t < T(kMinTransmittance)) & (t >= T(kMinTransmittance));
+          const V wb = And(~stop, w);
+          hits += wb > T(0);  // blended: alpha >= 1/255 and T >= 1e-4 make w > 0
+          T* const ap = accp + p;
+          for (int64_t j = 0; j < F; ++j) {
+            T* aj = ap + j * kTilePixels;
+            Store(aj, Load<V>(aj) + (kF > 0 ? fv[j] : Bcast<V>(f[j])) * wb);
+          }
+          if (AnyLane(stop)) record_stops(p, stop, t);
+          Store(trans + p, And(~stop, test_t));
+        }
+      } else {
+        // A NaN or inf somewhere: only the pixels of the span that pass the tests are
+        // touched (a NaN alpha or T stays open, as the scalar `alpha < 1/255` test let it).
         for (uint32_t m = windows; m; m &= m - 1) {
           const int i = __builtin_ctz(m);
           const Window<T> win = EvalWindow(s, wl, i);
           const int p = wl.p[i];
           const V alpha = Min<T>(s.o * win.gauss, T(kMaxAlpha));
           const V t = Load<V>(trans + p);
-          // open: not stopped and not too faint (a NaN alpha or T stays open, as the
-          // scalar `alpha < 1/255` test let it).
-          M open = ~(t <= T(0)) & ~(alpha < T(kMinAlpha));
-          if constexpr (kExact) open &= SpanMask(wl, i);
-          const V test_t = t * (T(1) - alpha);
+          const M open = ~(t <= T(0)) & ~(alpha < T(kMinAlpha)) & SpanMask(wl, i);
+          const V w = alpha * t;
+          const V test_t = t - w;
           const M stop = open & (test_t < T(kMinTransmittance));
           const M blend = open & ~stop;
-          hits -= blend;
-          const V w = alpha * t;
-          if constexpr (kExact) {
-            for (int64_t j = 0; j < F; ++j) {
-              T* aj = accp + j * kTilePixels + p;
-              const V a = Load<V>(aj);
-              Store(aj, blend ? a + f[j] * w : a);
-            }
-          } else {  // finite features: adding f * 0 leaves the other pixels as they were
-            const V wb = And(blend, w);
-            T* const ap = accp + p;
-            for (int64_t j = 0; j < F; ++j) {
-              T* aj = ap + j * kTilePixels;
-              Store(aj, Load<V>(aj) + (kF > 0 ? fv[j] : Bcast<V>(f[j])) * wb);
-            }
+          hits += blend;
+          for (int64_t j = 0; j < F; ++j) {
+            T* aj = accp + j * kTilePixels + p;
+            const V a = Load<V>(aj);
+            Store(aj, blend ? a + f[j] * w : a);
           }
-          V tn = blend ? test_t : t;
-          if (AnyLane(stop)) {  // rare: pixels that stop here
-            ndone -= HSum(stop);
-            tn = stop ? -t : tn;
-          }
-          Store(trans + p, tn);
-          Store(last_k + p, blend ? kth : Load<M>(last_k + p));
+          if (AnyLane(stop)) record_stops(p, stop, t);
+          Store(trans + p, blend ? test_t : (stop ? V{} : t));
         }
-      };
-      if (s.finite) blend_windows(std::false_type{});
-      else blend_windows(std::true_type{});
-      const int64_t h = HSum(hits);
+      }
+      const int64_t h = -HSum(hits);
       if (h) __atomic_fetch_add(&n_touched[g], static_cast<int32_t>(h), __ATOMIC_RELAXED);
     }
     for (int py = y0; py <= y1; ++py)
       for (int px = x0; px <= x1; ++px) {
         const int p = (py - y0) * kTile + (px - x0);
         const int64_t o = static_cast<int64_t>(py) * W + px;
-        final_t[o] = trans[p] < T(0) ? -trans[p] : trans[p];
-        last[o] = static_cast<int32_t>(last_k[p]);
+        final_t[o] = trans[p] + t_stop[p];  // one of the two is 0
+        last[o] = static_cast<int32_t>(stop_k[p]);
         for (int64_t j = 0; j < F; ++j) out[o * F + j] = acc.p[j * kTilePixels + p];
       }
   });
@@ -879,9 +895,12 @@ void Forward(int64_t n, int64_t F_, int W, int H, const T* means2d, const T* con
 // ---------------------------------------------------------------------------------------
 // Backward
 //
-// Back to front over each tile's list from the last contributor, undoing the forward's
-// transmittance (T_before = T_after / (1 - alpha)) and carrying the features blended behind
-// (rest). Per Gaussian and tile the gradient sums are kept as lane vectors, in a form with
+// Back to front over each tile's list from its largest blend bound, undoing the forward's
+// transmittance (T_before = T_after / (1 - alpha)) and carrying, per pixel, the features
+// blended behind as one number: A = sum_j dL/dout_j rest_j. The cotangent dL/dout is fixed
+// along the list, so rest_j <- alpha f_j + (1 - alpha) rest_j gives A <- A + alpha (g.f - A),
+// and the alpha gradient needs only g.f - A = sum_j dL/dout_j (f_j - rest_j): one value per
+// pixel of state and one multiply-add per feature, not F planes read and written. Per Gaussian and tile the gradient sums are kept as lane vectors, in a form with
 // few live values: with dlp = dL/dpower = dL/dalpha * raw (0 where the 0.99 clamp is active),
 //   d a = -1/2 sum dx^2 dlp,  d b = -sum dx dy dlp,  d c = -1/2 sum dy^2 dlp,
 //   d mx = a sum dx dlp + b sum dy dlp,  d my = c sum dy dlp + b sum dx dlp,
@@ -913,18 +932,19 @@ void Backward(int64_t n, int64_t F_, int W, int H, const T* means2d, const T* co
     const V zero = {};
     alignas(64) T trans[kTilePixels], ga[kTilePixels];
     alignas(64) MI last_k[kTilePixels];
-    // rest [F][p] and dL/dout [F][p]; the feature gradient accumulators, F vectors, are
-    // locals (registers) for kF = 4.
-    TileBuffer<T, (kF > 0 ? 2 * kF * kTilePixels : 0)> buf(
-        *scratch, worker, static_cast<size_t>(2 * F * kTilePixels + (kF > 0 ? 0 : F * kLanes)));
-    T* rest = buf.p;
-    T* gpix = rest + F * kTilePixels;
+    // dL/dout [F][p]; the feature gradient accumulators, F vectors, are locals (registers)
+    // for kF = 4. rest_dot [p] is A above.
+    alignas(64) T rest_dot[kTilePixels];
+    TileBuffer<T, (kF > 0 ? kF * kTilePixels : 0)> buf(
+        *scratch, worker, static_cast<size_t>(F * kTilePixels + (kF > 0 ? 0 : F * kLanes)));
+    T* gpix = buf.p;
     V gf_local[kF > 0 ? kF : 1];
     V* gf = kF > 0 ? gf_local : reinterpret_cast<V*>(gpix + F * kTilePixels);  // 64-byte aligned
     std::fill(trans, trans + kTilePixels, T(0));
     std::fill(ga, ga + kTilePixels, T(0));
     std::fill(last_k, last_k + kTilePixels, MI(0));
-    std::fill(rest, rest + 2 * F * kTilePixels, T(0));
+    std::fill(rest_dot, rest_dot + kTilePixels, T(0));
+    std::fill(gpix, gpix + F * kTilePixels, T(0));
     int32_t max_last = 0;
     bool finite = true;  // of the tile state; see `exact` below
     const int np = x1 - x0 + 1;
@@ -944,7 +964,7 @@ void Backward(int64_t n, int64_t F_, int W, int H, const T* means2d, const T* co
     }
     const int64_t begin = lists.offsets[tile], count = lists.offsets[tile + 1] - begin;
     T* tslots = slots + begin * stride;
-    std::fill(tslots + max_last * stride, tslots + count * stride, T(0));  // behind every pixel's last
+    std::fill(tslots + max_last * stride, tslots + count * stride, T(0));  // behind every pixel's bound
     WindowList<T> wl;
     for (int64_t kk = max_last - 1; kk >= 0; --kk) {
       T* slot = tslots + kk * stride;
@@ -978,7 +998,8 @@ void Backward(int64_t n, int64_t F_, int W, int H, const T* means2d, const T* co
           M use = (kth < Load<M>(last_k + p)) & ~(alpha < T(kMinAlpha));
           if constexpr (kExact) use &= SpanMask(wl, i);
           const V t_after = Load<V>(trans + p);
-          V rg = zero;  // sum_j dL/dout_j (f_j - rest_j)
+          V gdotf = zero;  // sum_j dL/dout_j f_j
+          const V a_behind = Load<V>(rest_dot + p);
           V dl_dalpha;
           if constexpr (kExact) {
             const V one_minus = T(1) - alpha;
@@ -986,12 +1007,11 @@ void Backward(int64_t n, int64_t F_, int W, int H, const T* means2d, const T* co
             const V w = alpha * t_before;
             for (int64_t j = 0; j < F; ++j) {
               const V gj = Load<V>(gpix + j * kTilePixels + p);
-              T* rp = rest + j * kTilePixels + p;
-              const V rj = Load<V>(rp);
-              rg += gj * (f[j] - rj);
+              gdotf += gj * f[j];
               gf[j] += use ? w * gj : zero;
-              Store(rp, use ? alpha * f[j] + one_minus * rj : rj);
             }
+            const V rg = gdotf - a_behind;  // sum_j dL/dout_j (f_j - rest_j)
+            Store(rest_dot + p, use ? a_behind + alpha * rg : a_behind);
             dl_dalpha = Load<V>(ga + p) / one_minus + rg * t_before;
             Store(trans + p, use ? t_before : t_after);
           } else {
@@ -1003,13 +1023,11 @@ void Backward(int64_t n, int64_t F_, int W, int H, const T* means2d, const T* co
             const V w = au * t_before;
             for (int64_t j = 0; j < F; ++j) {
               const V gj = Load<V>(gpix + j * kTilePixels + p);
-              T* rp = rest + j * kTilePixels + p;
-              const V rj = Load<V>(rp);
-              const V d = rj - (kF > 0 ? fv[j] : Bcast<V>(f[j]));
-              rg -= gj * d;
+              gdotf += gj * (kF > 0 ? fv[j] : Bcast<V>(f[j]));
               gf[j] += w * gj;
-              Store(rp, rj - au * d);
             }
+            const V rg = gdotf - a_behind;
+            Store(rest_dot + p, a_behind + au * rg);
             dl_dalpha = Load<V>(ga + p) * inv + rg * t_before;
             Store(trans + p, t_before);
           }
@@ -1084,7 +1102,7 @@ void Backward(int64_t n, int64_t F_, int W, int H, const T* means2d, const T* co
 //   dT_{i+1}  = dT_i (1 - alpha_i) - T_i d alpha_i,     d alpha_final = -dT_final
 // The thresholds (1/255, the 1e-4 stop) are piecewise constant, so the set of contributions
 // is the forward's: Gaussian kk of a tile's list is blended into pixel p iff kk < last[p]
-// and alpha >= 1/255 (the stop index is past last[p], see the backward). Pixels not blended
+// (the forward's blend bound: where p stopped) and alpha >= 1/255. Pixels not blended
 // are left alone through selects, so a NaN of an unused pixel (NaN features) does not leak.
 
 template <typename T, int kF>

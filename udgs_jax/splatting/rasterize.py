@@ -10,7 +10,7 @@ The tile stage is a JAX primitive, so that both modes of autodiff work, the way 
 JAX's own primitives:
 
 * ``udgs_rasterize`` (forward kernel) returns the images and the residuals the derivative
-  kernels need (final transmittance, last contributor per pixel, depth order). Its JVP rule
+  kernels need (final transmittance, a blend bound per pixel, depth order). Its JVP rule
   binds it for the primal and ``udgs_rasterize_jvp`` for the tangents.
 * ``udgs_rasterize_jvp`` (forward-mode kernel) is linear in its last four operands, K
   stacked tangents of (means2d, conics, opacities, features); ``jacfwd`` / ``vmap`` over
@@ -103,7 +103,8 @@ class Raster(NamedTuple):
 
 def _ffi_forward(means2d, conics, opacities, features, depths, rects, *, width, height):
     """``[N, 2], [N, 3], [N], [N, F], [N], [N, 4] int32`` -> ``out [H, W, F]``, ``final_t [H, W]``,
-    ``last [H, W] int32``, ``n_touched [N] int32``, ``order [N] int32`` (-1 padded)."""
+    ``last [H, W] int32`` (the blend bound, ffi/rasterize_signature.h), ``n_touched [N] int32``,
+    ``order [N] int32`` (-1 padded)."""
     n, f = features.shape
     dt = features.dtype
     out_types = (
