@@ -193,6 +193,52 @@ def test_grad_is_the_backward_kernel_bit_for_bit(x64):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
+def opaque_scene(seed: int):
+    """Large, nearly opaque splats piled in the middle of the view: most pixels there reach
+    T < 1e-4 and stop, the case where the forward's blend bound is the stop position."""
+    rng = np.random.default_rng(seed)
+    scene = random_scene(seed)
+    scene[0][:, :2] *= 0.5
+    scene[1] = rng.uniform(0.3, 0.6, (N, 3))
+    scene[4] = rng.uniform(0.97, 1.0, N)
+    return scene
+
+
+def test_where_pixels_stop_tangents_and_gradients_match_reference(x64):
+    """The stop rule (and the bound it hands the backward and JVP kernels) on a scene where
+    most pixels stop: JVP against the reference's, VJP against the reference's gradient."""
+    scene = opaque_scene(21)
+    T0 = pose(21)
+    proj = project(*(jnp.asarray(a) for a in (scene[0], scene[1], scene[2], scene[4])), CAM, jnp.asarray(T0))
+    feats = jnp.concatenate([jnp.asarray(scene[3]), proj.depths[:, None]], -1)
+    args = (proj.means2d, proj.conics, jnp.asarray(scene[4]), feats, proj.depths, proj.rects)
+    _, _, last, _, _ = rasterize_module._ffi_forward(*args, width=CAM.width, height=CAM.height)
+    # The CPU kernel's bound of a pixel that never stops is its tile's list length (the
+    # splats with a finite depth whose tile rectangle holds the tile); a smaller one is a stop.
+    rects, depths = np.asarray(proj.rects), np.asarray(proj.depths)
+    ty, tx = np.mgrid[0:CAM.height, 0:CAM.width] // 16
+    in_list = ((rects[:, 0, None, None] <= tx) & (tx < rects[:, 2, None, None]) & (rects[:, 1, None, None] <= ty)
+               & (ty < rects[:, 3, None, None]) & np.isfinite(depths)[:, None, None])
+    stopped = np.asarray(last) < in_list.sum(0)
+    assert stopped.mean() > 0.3, f"only {stopped.mean():.2f} of the pixels stopped: the scene does not test the stop"
+    primals = [*scene, np.zeros(6)]
+    v = directions(21, scene)
+    (p, d), (pr, dr) = JVP(primals, v, T0), JVP_REF(primals, v, T0)
+    _assert_images_close(p, pr, rel=1e-12, what="primal")
+    _assert_images_close(d, dr, what="tangent")
+    rng = np.random.default_rng(5)
+    u = [rng.normal(size=(CAM.height, CAM.width, 3)), rng.normal(size=(CAM.height, CAM.width)),
+         rng.normal(size=(CAM.height, CAM.width))]
+
+    def grads(renderer):
+        return jax.jit(lambda *a: jax.vjp(lambda *b: images(renderer, *b, T0), *a)[1](tuple(u)))(*primals)
+
+    for name, a, b in zip(ARGNAMES, grads(render), grads(render_reference)):
+        scale = float(np.abs(np.asarray(b)).max())
+        assert scale > 0, f"reference gradient w.r.t. {name} vanished"
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-7, atol=1e-9 * scale, err_msg=name)
+
+
 def test_linearize_and_generic_features(x64):
     """linearize of the tile stage alone, 7 features (the kernel's generic-F path), vs the reference."""
     scene = random_scene(12)
