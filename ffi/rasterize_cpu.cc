@@ -914,8 +914,9 @@ void Forward(int64_t n, int64_t F_, int W, int H, const T* means2d, const T* con
 // blended behind as one number: A = sum_j dL/dout_j rest_j. The cotangent dL/dout is fixed
 // along the list, so rest_j <- alpha f_j + (1 - alpha) rest_j gives A <- A + alpha (g.f - A),
 // and the alpha gradient needs only g.f - A = sum_j dL/dout_j (f_j - rest_j): one value per
-// pixel of state and one multiply-add per feature, not F planes read and written. Per Gaussian and tile the gradient sums are kept as lane vectors, in a form with
-// few live values: with dlp = dL/dpower = dL/dalpha * raw (0 where the 0.99 clamp is active),
+// pixel of state and one multiply-add per feature, not F planes read and written. Per
+// Gaussian and tile the gradient sums are kept as lane vectors, in a form with few live
+// values: with dlp = dL/dpower = dL/dalpha * raw (0 where the 0.99 clamp is active),
 //   d a = -1/2 sum dx^2 dlp,  d b = -sum dx dy dlp,  d c = -1/2 sum dy^2 dlp,
 //   d mx = a sum dx dlp + b sum dy dlp,  d my = c sum dy dlp + b sum dx dlp,
 // summed over lanes once per (tile, Gaussian) into that pair's slot. The lanes carry
