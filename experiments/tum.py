@@ -6,7 +6,9 @@
 
 Outputs in --out: trajectory.txt (TUM format, every frame that has a pose), tracking.txt
 (every frame: timestamp and tracking state ok / lost / relocalised; lost frames have no
-pose in trajectory.txt), keyframes.txt, metrics.json (ATE SE(3)/Sim(3) on keyframes and on
+pose in trajectory.txt), frames.jsonl (one JSON object per frame: tracking state, keyframe,
+iterations, losses, the prior's alignment scale and reliability, per-phase times),
+keyframes.txt, metrics.json (ATE SE(3)/Sim(3) on keyframes and on
 all posed frames, with the counts; PSNR/SSIM/LPIPS on every 5th non-keyframe, fps, wall
 time, counts, peak memory, config), map.ply (3DGS layout), render_*.png (input | render |
 depth) and trajectory.png. Every output is written to a temporary file and renamed: a
@@ -232,8 +234,9 @@ def write_json(path: Path, obj) -> None:
 
 
 def write_outputs(res, out: Path) -> int:
-    """trajectory.txt (posed frames), tracking.txt (every frame), keyframes.txt, map.ply,
-    each atomically. Returns the number of Gaussians written."""
+    """trajectory.txt (posed frames), tracking.txt (every frame), frames.jsonl (every
+    frame's info dict, :func:`udgs_jax.slam.step`'s, one JSON object a line), keyframes.txt,
+    map.ply, each atomically. Returns the number of Gaussians written."""
     from udgs_jax import gaussians as G
     from udgs_jax.atomic import atomic_path, write_text
     from udgs_jax.data.trajectory import Trajectory, write_tum_trajectory
@@ -244,6 +247,7 @@ def write_outputs(res, out: Path) -> int:
     lines = ["# timestamp tracking_state (ok | lost: no pose, not in trajectory.txt | relocalised)"]
     lines += [f"{t:.6f} {s}" for t, s in zip(res.timestamps, res.tracking)]
     write_text(out / "tracking.txt", "\n".join(lines) + "\n")
+    write_text(out / "frames.jsonl", "".join(json.dumps(info, default=float) + "\n" for info in res.frame_info))
     kf = res.kf_frames
     with atomic_path(out / "keyframes.txt") as tmp:
         write_tum_trajectory(tmp, Trajectory(res.timestamps[kf], res.poses_c2w[kf]))

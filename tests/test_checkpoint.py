@@ -165,6 +165,11 @@ def test_cli_killed_run_resumes_bit_for_bit(seq_dir, cli_env, tmp_path):
     assert m["resumed_after_frame"] == n_saved and m["frames"] == N
     for name in ("trajectory.txt", "tracking.txt", "keyframes.txt", "map.ply"):
         assert (killed / name).read_bytes() == (whole / name).read_bytes(), name
+    # the per-frame log spans the whole run, the frames before the kill from the checkpoint
+    rows = [[json.loads(line) for line in (d / "frames.jsonl").read_text().splitlines()] for d in (killed, whole)]
+    assert [r["frame"] for r in rows[0]] == list(range(N))
+    drop = lambda r: {k: v for k, v in r.items() if not k.startswith("time_")}  # noqa: E731
+    assert [drop(r) for r in rows[0]] == [drop(r) for r in rows[1]]
     assert_same_session(load_checkpoint(killed), load_checkpoint(whole), timed=False)
 
 
