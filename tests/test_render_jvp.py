@@ -213,13 +213,19 @@ def test_where_pixels_stop_tangents_and_gradients_match_reference(x64):
     feats = jnp.concatenate([jnp.asarray(scene[3]), proj.depths[:, None]], -1)
     args = (proj.means2d, proj.conics, jnp.asarray(scene[4]), feats, proj.depths, proj.rects)
     _, _, last, _, _ = rasterize_module._ffi_forward(*args, width=CAM.width, height=CAM.height)
-    # The CPU kernel's bound of a pixel that never stops is its tile's list length (the
-    # splats with a finite depth whose tile rectangle holds the tile); a smaller one is a stop.
-    rects, depths = np.asarray(proj.rects), np.asarray(proj.depths)
-    ty, tx = np.mgrid[0:CAM.height, 0:CAM.width] // 16
-    in_list = ((rects[:, 0, None, None] <= tx) & (tx < rects[:, 2, None, None]) & (rects[:, 1, None, None] <= ty)
-               & (ty < rects[:, 3, None, None]) & np.isfinite(depths)[:, None, None])
-    stopped = np.asarray(last) < in_list.sum(0)
+    # The CPU kernel's bound of a pixel that never stops is its tile's list length, a smaller
+    # one is a stop. The list holds at least the splats that reach alpha >= 1/255 on a pixel of
+    # the tile (it may hold more), so a bound below their count is a stop.
+    m2, con, op = np.asarray(proj.means2d), np.asarray(proj.conics), np.asarray(scene[4]).reshape(-1)
+    yy, xx = np.mgrid[0:CAM.height, 0:CAM.width]
+    dx, dy = xx[None] - m2[:, 0, None, None], yy[None] - m2[:, 1, None, None]
+    q = con[:, 0, None, None] * dx * dx + 2 * con[:, 1, None, None] * dx * dy + con[:, 2, None, None] * dy * dy
+    reach = (op[:, None, None] * np.exp(-0.5 * q) >= 1 / 255) & np.isfinite(np.asarray(proj.depths))[:, None, None]
+    tiles_y, tiles_x = -(-CAM.height // 16), -(-CAM.width // 16)
+    pad = np.zeros((len(op), tiles_y * 16, tiles_x * 16), bool)
+    pad[:, :CAM.height, :CAM.width] = reach
+    in_tile = pad.reshape(len(op), tiles_y, 16, tiles_x, 16).any(axis=(2, 4))  # [N, tiles_y, tiles_x]
+    stopped = np.asarray(last) < in_tile.sum(0)[yy // 16, xx // 16]
     assert stopped.mean() > 0.3, f"only {stopped.mean():.2f} of the pixels stopped: the scene does not test the stop"
     primals = [*scene, np.zeros(6)]
     v = directions(21, scene)
