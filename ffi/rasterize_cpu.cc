@@ -478,6 +478,76 @@ struct TileLists {
   int64_t size() const { return m ? gstart ? gstart[m] : -1 : 0; }
 };
 
+// Built in pieces of the depth order (each piece counts its entries per tile, then writes
+// them after the earlier pieces' entries of that tile), which gives the serial lists.
+TileLists BuildTileLists(const int32_t* order, int64_t n, const int32_t* rects, int tiles_x, int tiles_y,
+                         Scratch& s, bool per_gaussian, const Pool& pool = Pool()) {
+  TileLists lists;
+  const int64_t tiles = static_cast<int64_t>(tiles_x) * tiles_y;
+  int64_t m = 0;
+  while (m < n && order[m] >= 0) ++m;
+  const int64_t pm = Pieces(m, pool);
+  // Per piece and tile: the count, then where the piece's entries of that tile start.
+  int64_t* fill = Grow(s.fill, static_cast<size_t>(pm * tiles));
+  int64_t* offsets = Grow(s.offsets, tiles + 1);
+  std::vector<int64_t> area(pm + 1, 0);  // intersections per piece, then their prefix
+  // The rectangles in depth order, for the second pass: the reads by order are random.
+  Rect* sorted = reinterpret_cast<Rect*>(Grow(s.rects, 4 * m));
+  static_assert(sizeof(Rect) == 4 * sizeof(int32_t));
+  pool.For(pm, [&](int, int64_t c) {
+    int64_t* cnt = fill + c * tiles;
+    std::fill(cnt, cnt + tiles, 0);
+    const auto [b, e] = PieceRange(m, pm, c);
+    constexpr int64_t kAhead = 16;
+    int64_t a = 0;
+    for (int64_t k = b; k < e; ++k) {
+      if (k + kAhead < e) __builtin_prefetch(rects + 4 * static_cast<int64_t>(order[k + kAhead]));
+      const Rect r = sorted[k] = ClampedRect(rects, order[k], tiles_x, tiles_y);
+      a += r.area();
+      for (int ty = r.y0; ty < r.y1; ++ty)
+        for (int tx = r.x0; tx < r.x1; ++tx) ++cnt[static_cast<int64_t>(ty) * tiles_x + tx];
+    }
+    area[c + 1] = a;
+  });
+  int64_t total = 0;
+  for (int64_t t = 0; t < tiles; ++t) {
+    offsets[t] = total;
+    for (int64_t c = 0; c < pm; ++c) {
+      const int64_t k = fill[c * tiles + t];
+      fill[c * tiles + t] = total;
+      total += k;
+    }
+  }
+  offsets[tiles] = total;
+  for (int64_t c = 0; c < pm; ++c) area[c + 1] += area[c];
+  int32_t* ids = Grow(s.ids, total);
+  int64_t* gstart = per_gaussian ? Grow(s.gstart, m + 1) : nullptr;
+  int64_t* gslot = per_gaussian ? Grow(s.gslot, total) : nullptr;
+  pool.For(pm, [&](int, int64_t c) {
+    int64_t* at = fill + c * tiles;
+    const auto [b, e] = PieceRange(m, pm, c);
+    int64_t j = area[c];
+    for (int64_t k = b; k < e; ++k) {
+      const int32_t g = order[k];
+      const Rect r = sorted[k];
+      if (gstart) gstart[k] = j;
+      for (int ty = r.y0; ty < r.y1; ++ty)
+        for (int tx = r.x0; tx < r.x1; ++tx) {
+          const int64_t e2 = at[static_cast<int64_t>(ty) * tiles_x + tx]++;
+          ids[e2] = g;
+          if (gslot) gslot[j++] = e2;
+        }
+    }
+  });
+  if (gstart) gstart[m] = area[pm];
+  lists.offsets = offsets;
+  lists.ids = ids;
+  lists.gstart = gstart;
+  lists.gslot = gslot;
+  lists.m = m;
+  return lists;
+}
+
 // A projected Gaussian as the blending loop needs it.
 template <typename T>
 struct Splat {
@@ -575,110 +645,6 @@ Splat<T>* PrepareSplats(int64_t n, const T* means2d, const T* conics, const T* o
     }
   });
   return splats;
-}
-
-// Whether the splat can reach alpha >= 1/255 on a pixel of tile (tx, ty): its pixel box
-// meets the tile and the ellipse d^T conic d <= k2 meets the rectangle of the tile's pixel
-// centres. The minimum of the convex form over the rectangle is 0 when the centre is in it,
-// else on an edge, where it is a parabola in one variable minimised in closed form. In
-// double precision, with the same relative slack as the windows' spans, so that no pair
-// the windows would blend is left out.
-template <typename T>
-inline bool TouchesTile(const Splat<T>& s, int tx, int ty, int W, int H) {
-  if (!s.live) return false;
-  const int x0 = tx * kTile, y0 = ty * kTile;
-  const int x1 = std::min(x0 + kTile, W) - 1, y1 = std::min(y0 + kTile, H) - 1;
-  if (s.px0 > x1 || s.px1 < x0 || s.py0 > y1 || s.py1 < y0) return false;
-  const double a = s.a, b = s.b, c = s.c;
-  const double X0 = x0 - double(s.mx), X1 = x1 - double(s.mx), Y0 = y0 - double(s.my), Y1 = y1 - double(s.my);
-  if (X0 <= 0 && 0 <= X1 && Y0 <= 0 && 0 <= Y1) return true;
-  auto q = [&](double dx, double dy) { return a * dx * dx + 2 * b * dx * dy + c * dy * dy; };
-  auto on_x = [&](double dx) { return q(dx, std::clamp(-b * dx / c, Y0, Y1)); };  // edge dx fixed
-  auto on_y = [&](double dy) { return q(std::clamp(-b * dy / a, X0, X1), dy); };  // edge dy fixed
-  const double m = std::min(std::min(on_x(X0), on_x(X1)), std::min(on_y(Y0), on_y(Y1)));
-  return m <= double(s.k2) * (1 + 1e-4) + 1e-4;
-}
-
-// Built in pieces of the depth order (each piece counts its entries per tile, then writes
-// them after the earlier pieces' entries of that tile), which gives the serial lists.
-// With `splats` (and the image size W x H) a tile of a Gaussian's rectangle is left out where
-// its ellipse misses the tile (TouchesTile): such a pair blends nothing in any pass, and on
-// scenes of large splats one pair in six is one (the rectangle is the ellipse's bounding
-// box in tiles). The three passes build their lists alike, so that they agree on them.
-template <typename T = float>
-TileLists BuildTileLists(const int32_t* order, int64_t n, const int32_t* rects, int tiles_x, int tiles_y,
-                         Scratch& s, bool per_gaussian, const Pool& pool = Pool(), const Splat<T>* splats = nullptr,
-                         int W = 0, int H = 0) {
-  TileLists lists;
-  const int64_t tiles = static_cast<int64_t>(tiles_x) * tiles_y;
-  int64_t m = 0;
-  while (m < n && order[m] >= 0) ++m;
-  const int64_t pm = Pieces(m, pool);
-  // Per piece and tile: the count, then where the piece's entries of that tile start.
-  int64_t* fill = Grow(s.fill, static_cast<size_t>(pm * tiles));
-  int64_t* offsets = Grow(s.offsets, tiles + 1);
-  std::vector<int64_t> area(pm + 1, 0);  // intersections per piece, then their prefix
-  // The rectangles in depth order, for the second pass: the reads by order are random.
-  Rect* sorted = reinterpret_cast<Rect*>(Grow(s.rects, 4 * m));
-  static_assert(sizeof(Rect) == 4 * sizeof(int32_t));
-  pool.For(pm, [&](int, int64_t c) {
-    int64_t* cnt = fill + c * tiles;
-    std::fill(cnt, cnt + tiles, 0);
-    const auto [b, e] = PieceRange(m, pm, c);
-    constexpr int64_t kAhead = 16;
-    int64_t a = 0;
-    for (int64_t k = b; k < e; ++k) {
-      if (k + kAhead < e) __builtin_prefetch(rects + 4 * static_cast<int64_t>(order[k + kAhead]));
-      const Rect r = sorted[k] = ClampedRect(rects, order[k], tiles_x, tiles_y);
-      const Splat<T>* sp = splats ? splats + order[k] : nullptr;
-      for (int ty = r.y0; ty < r.y1; ++ty)
-        for (int tx = r.x0; tx < r.x1; ++tx)
-          if (!sp || TouchesTile(*sp, tx, ty, W, H)) {
-            ++cnt[static_cast<int64_t>(ty) * tiles_x + tx];
-            ++a;
-          }
-    }
-    area[c + 1] = a;
-  });
-  int64_t total = 0;
-  for (int64_t t = 0; t < tiles; ++t) {
-    offsets[t] = total;
-    for (int64_t c = 0; c < pm; ++c) {
-      const int64_t k = fill[c * tiles + t];
-      fill[c * tiles + t] = total;
-      total += k;
-    }
-  }
-  offsets[tiles] = total;
-  for (int64_t c = 0; c < pm; ++c) area[c + 1] += area[c];
-  int32_t* ids = Grow(s.ids, total);
-  int64_t* gstart = per_gaussian ? Grow(s.gstart, m + 1) : nullptr;
-  int64_t* gslot = per_gaussian ? Grow(s.gslot, total) : nullptr;
-  pool.For(pm, [&](int, int64_t c) {
-    int64_t* at = fill + c * tiles;
-    const auto [b, e] = PieceRange(m, pm, c);
-    int64_t j = area[c];
-    for (int64_t k = b; k < e; ++k) {
-      const int32_t g = order[k];
-      const Rect r = sorted[k];
-      const Splat<T>* sp = splats ? splats + g : nullptr;
-      if (gstart) gstart[k] = j;
-      for (int ty = r.y0; ty < r.y1; ++ty)
-        for (int tx = r.x0; tx < r.x1; ++tx) {
-          if (sp && !TouchesTile(*sp, tx, ty, W, H)) continue;
-          const int64_t e2 = at[static_cast<int64_t>(ty) * tiles_x + tx]++;
-          ids[e2] = g;
-          if (gslot) gslot[j++] = e2;
-        }
-    }
-  });
-  if (gstart) gstart[m] = area[pm];
-  lists.offsets = offsets;
-  lists.ids = ids;
-  lists.gstart = gstart;
-  lists.gslot = gslot;
-  lists.m = m;
-  return lists;
 }
 
 // The 8-pixel windows of a splat (clipped to a tile), shared by the three passes so that
@@ -824,8 +790,8 @@ void Forward(int64_t n, int64_t F_, int W, int H, const T* means2d, const T* con
   ScratchLease scratch;
   scratch->tile.resize(std::max<size_t>(scratch->tile.size(), pool.threads()));
   DepthOrder<T>(n, depths, rects, tiles_x, tiles_y, order, &*scratch, pool);
+  const TileLists lists = BuildTileLists(order, n, rects, tiles_x, tiles_y, *scratch, false, pool);
   const Splat<T>* splats = PrepareSplats(n, means2d, conics, opac, rects, W, H, *scratch, pool, feats, F);
-  const TileLists lists = BuildTileLists(order, n, rects, tiles_x, tiles_y, *scratch, false, pool, splats, W, H);
   std::fill(n_touched, n_touched + n, 0);
 
   const int64_t tiles = static_cast<int64_t>(tiles_x) * tiles_y;
@@ -968,8 +934,8 @@ void Backward(int64_t n, int64_t F_, int W, int H, const T* means2d, const T* co
   const int tiles_x = (W + kTile - 1) / kTile, tiles_y = (H + kTile - 1) / kTile;
   ScratchLease scratch;
   scratch->tile.resize(std::max<size_t>(scratch->tile.size(), pool.threads()));
+  const TileLists lists = BuildTileLists(order, n, rects, tiles_x, tiles_y, *scratch, true, pool);
   const Splat<T>* splats = PrepareSplats(n, means2d, conics, opac, rects, W, H, *scratch, pool, feats, F);
-  const TileLists lists = BuildTileLists(order, n, rects, tiles_x, tiles_y, *scratch, true, pool, splats, W, H);
   const int64_t tiles = static_cast<int64_t>(tiles_x) * tiles_y;
   const int64_t stride = 6 + F;  // mx, my, a, b, c, o, feats...
   T* slots = GrowAs<T>(scratch->slots, static_cast<size_t>(lists.offsets[tiles] * stride));
@@ -1166,8 +1132,8 @@ void Jvp(int64_t n, int64_t F_, int64_t K, int W, int H, const T* means2d, const
   const int tiles_x = (W + kTile - 1) / kTile, tiles_y = (H + kTile - 1) / kTile;
   ScratchLease scratch;
   scratch->tile.resize(std::max<size_t>(scratch->tile.size(), pool.threads()));
+  const TileLists lists = BuildTileLists(order, n, rects, tiles_x, tiles_y, *scratch, false, pool);
   const Splat<T>* splats = PrepareSplats(n, means2d, conics, opac, rects, W, H, *scratch, pool);
-  const TileLists lists = BuildTileLists(order, n, rects, tiles_x, tiles_y, *scratch, false, pool, splats, W, H);
 
   // Per Gaussian and tangent, d power as a polynomial in (dx, dy):
   //   d power = A dx^2 + B dy^2 + C dx dy + D dx + E dy,
