@@ -108,6 +108,33 @@ def test_sweep_recovers_the_depth_the_prior_got_wrong(scene):
     np.testing.assert_allclose(np.asarray(fixed)[conf], np.asarray(r.depth)[conf], rtol=1e-5)
 
 
+def test_corrected_prior_keeps_the_scale_when_asked():
+    """``keep_scale``: the sweep's overall factor (the scale of the poses it triangulated
+    with) is taken out, its shape correction kept; without it both pass into the depth."""
+    H, W = 40, 50
+    prior = jnp.full((H, W), 2.0, jnp.float32)
+    valid = jnp.ones((H, W), bool).at[:, -3:].set(False)
+    conf = np.zeros((H, W), bool)
+    conf[5:35, 5:45] = True
+    factor = np.ones((H, W), np.float32)
+    factor[:, :30] = 1.04  # 25 of the 40 confident columns: the sweep's scale (a baseline 4 % long)
+    factor[:, 30:] = 1.04 * 1.3  # the rest: a region the prior puts 30 % too near
+    sw = MV.SweepResult(jnp.asarray(2.0 * factor), jnp.asarray(conf), jnp.zeros((H, W)), jnp.asarray(factor))
+    plain, _ = MV.corrected_prior(prior, valid, sw, sigma=3.0)
+    kept, corr = MV.corrected_prior(prior, valid, sw, sigma=3.0, keep_scale=True)
+    np.testing.assert_allclose(np.asarray(plain)[conf], 2.0 * factor[conf], rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(kept)[conf], 2.0 * factor[conf] / 1.04, rtol=1e-6)
+    assert abs(float(np.median(np.asarray(corr)[conf]))) < 1e-6
+    np.testing.assert_array_equal(np.asarray(kept)[~np.asarray(valid)], 2.0)
+    # a sweep that sees only the scale changes nothing
+    sw1 = sw._replace(factor=jnp.full((H, W), 1.07, jnp.float32))
+    np.testing.assert_allclose(np.asarray(MV.corrected_prior(prior, valid, sw1, sigma=3.0, keep_scale=True)[0]), 2.0,
+                               rtol=1e-6)
+    # and with nothing confident the prior stands
+    sw0 = sw._replace(confident=jnp.zeros((H, W), bool))
+    np.testing.assert_array_equal(np.asarray(MV.corrected_prior(prior, valid, sw0, sigma=3.0, keep_scale=True)[0]), 2.0)
+
+
 def test_no_parallax_no_confidence(scene):
     """Sources at the reference's own centre (pure rotation) cannot measure depth."""
     ref, _, _, depth, prior = scene
@@ -129,12 +156,15 @@ def test_one_source_is_not_enough(scene):
     assert not np.asarray(r.confident).any()
 
 
-def test_slam_keyframes_take_the_swept_depth():
+@pytest.mark.parametrize("keep_scale", [False, True])
+def test_slam_keyframes_take_the_swept_depth(keep_scale):
     """``kf_depth_mvs`` in a run over the ray-cast scene: the prior puts the board and the
     wall at the wrong depth ratio; the keyframes that have two earlier keyframes (or two
     later ones) to sweep against store a depth much nearer the truth, and the run reports
     how much of it the sweep was sure of. The poses are the ground truth (``oracle_poses``): the test is of the
-    keyframe path, not of tracking against a map seeded from a wrong prior."""
+    keyframe path, not of tracking against a map seeded from a wrong prior. With
+    ``mvs_keep_scale`` the sweep corrects the shape only: the error is measured after the
+    best scale for each keyframe (the prior's scale is the alignment's, off here)."""
     import sys
     from pathlib import Path
 
@@ -153,7 +183,7 @@ def test_slam_keyframes_take_the_swept_depth():
     bad = lambda fr: np.where(fr.depth < 1.8, fr.depth * 1.25, fr.depth * 0.6).astype(np.float32)  # noqa: E731
     # the agreement test judges depth by the prior, which is wrong here by design
     cfg = SlamConfig(**FAST).replace(kf_depth_mvs=True, lost_agreement=0.0, kf_depth_fuse=False, oracle_poses=True,
-                                     optimize_kf_poses=False)
+                                     optimize_kf_poses=False, mvs_keep_scale=keep_scale)
     res = run(frames, cfg, bad)
     assert not res.diverged
     kf = [f for f in res.frame_info if f.get("keyframe") and "mvs_confident" in f]
@@ -164,7 +194,10 @@ def test_slam_keyframes_take_the_swept_depth():
     assert len(late) >= 2 and late[0][0] == 0
     for slot, fi in late:
         true = frames[fi].depth
-        err = lambda d: float(np.mean(np.abs(d - true) / true))  # noqa: E731
+        def err(d):
+            if keep_scale:  # the shape's error: d at its best scale (the median ratio)
+                d = d * np.median(true / d)
+            return float(np.mean(np.abs(d - true) / true))
         stored = np.asarray(res.state.kfs.depth[slot])
         assert err(stored) < 0.5 * err(bad(frames[fi])), (fi, err(stored), err(bad(frames[fi])))
 

@@ -110,6 +110,8 @@ mvs_range: 3.0
 mvs_sigma: 0.06
 # The sweep runs on the images block-averaged by this factor (1 = full resolution).
 mvs_reduce: 1
+# The sweep corrects the prior's shape only: the median of its confident log-factors is taken out, so that the tracked baseline's scale (which lags) does not pass into the keyframe's depth.
+mvs_keep_scale: true
 # New keyframe when covisibility IoU with the last keyframe is below this (and kf_min_dist holds).
 kf_iou: 0.9
 # ... and translation since the last keyframe exceeds this fraction of its median depth.

@@ -337,9 +337,9 @@ def gaussian_blur(x: jnp.ndarray, sigma: float) -> jnp.ndarray:
     return y[0, 0]
 
 
-@functools.partial(jax.jit, static_argnames=("sigma",))
+@functools.partial(jax.jit, static_argnames=("sigma", "keep_scale"))
 def corrected_prior(prior: jnp.ndarray, valid: jnp.ndarray, sweep: SweepResult, sigma: float,
-                    full_density: float = 0.02) -> tuple[jnp.ndarray, jnp.ndarray]:
+                    full_density: float = 0.02, keep_scale: bool = False) -> tuple[jnp.ndarray, jnp.ndarray]:
     """The prior with its shape corrected by the sweep's confident pixels.
 
     The sweep is sparse (5-15 % of a TUM keyframe: textured, unoccluded, unambiguous), but
@@ -348,13 +348,26 @@ def corrected_prior(prior: jnp.ndarray, valid: jnp.ndarray, sweep: SweepResult, 
     convolution with a Gaussian of ``sigma`` pixels, and applied in proportion to the local
     density of samples: a pixel with ``full_density`` or more of its neighbourhood
     confident takes the whole interpolated correction, one far from any sample keeps its
-    prior. Confident pixels keep the sweep's own depth.
+    prior. Confident pixels keep the sweep's own depth (with ``keep_scale``, divided by the
+    median factor).
+
+    With ``keep_scale`` the median of the confident log-factors is taken out first, so that
+    the correction changes the prior's shape and not its overall scale. The sweep's depths
+    have the scale of the poses it triangulates with: tracked poses whose translation runs
+    a few percent short (the tracker's lag on fr3_teddy) would hand their scale to the
+    keyframe, its Gaussians, the next alignment and the next tracked baseline, a loop that
+    shrank the monocular map by 12 % over fr3_teddy with an exact prior
+    (experiments/results/prior_study.md). The prior's scale is the alignment's business.
 
     prior: float32 [H, W]; valid: bool [H, W]. Returns ``(depth [H, W], correction
     [H, W])``, the latter the applied log factor (0 where the prior stands).
     """
-    c = (sweep.confident & valid).astype(prior.dtype)
+    conf = sweep.confident & valid
+    c = conf.astype(prior.dtype)
     logf = jnp.where(sweep.confident, jnp.log(sweep.factor), 0.0)
+    if keep_scale:
+        med = jnp.nanmedian(jnp.where(conf, logf, jnp.nan))
+        logf = jnp.where(sweep.confident, logf - jnp.where(jnp.isfinite(med), med, 0.0), 0.0)
     num = gaussian_blur(c * logf, sigma)
     den = gaussian_blur(c, sigma)
     interp = num / jnp.maximum(den, 1e-6)

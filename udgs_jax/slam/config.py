@@ -110,6 +110,8 @@ DOCS: dict[str, str] = {
     "mvs_hypotheses": "Depth hypotheses of the sweep, evenly spaced in log over [1 / mvs_range, mvs_range] x the prior.",
     "mvs_range": "The sweep's largest factor between the true depth and the prior's.",
     "mvs_reduce": "The sweep runs on the images block-averaged by this factor (1 = full resolution).",
+    "mvs_keep_scale": "The sweep corrects the prior's shape only: the median of its confident log-factors is "
+    "taken out, so that the tracked baseline's scale (which lags) does not pass into the keyframe's depth.",
     "mvs_sigma": "Spread of the sweep's corrections, as a fraction of the image width (Gaussian sigma).",
     # -- keyframes ----------------------------------------------------------------------
     "kf_iou": "New keyframe when covisibility IoU with the last keyframe is below this (and kf_min_dist holds).",
@@ -237,6 +239,7 @@ class SlamConfig:
     mvs_range: float = 3.0
     mvs_sigma: float = 0.06
     mvs_reduce: int = 1
+    mvs_keep_scale: bool = True
 
     kf_iou: float = 0.9
     kf_min_dist: float = 0.05

@@ -94,7 +94,7 @@ def sweep_sources(state: SlamState, ref_rgb: jnp.ndarray, prior: jnp.ndarray, va
     T_src_ref = kfs.poses[idx] @ jnp.linalg.inv(jnp.asarray(T_cw, jnp.float32))[None]
     sw = MV.sweep_depth_reduced(ref_rgb, src_rgb, T_src_ref, prior, valid, cam, cfg.mvs_reduce,
                                 n_hyp=cfg.mvs_hypotheses, s_max=cfg.mvs_range, src_ok=jnp.asarray(ok))
-    out, corr = MV.corrected_prior(prior, valid, sw, sigma=cfg.mvs_sigma * cam.width)
+    out, corr = MV.corrected_prior(prior, valid, sw, sigma=cfg.mvs_sigma * cam.width, keep_scale=cfg.mvs_keep_scale)
     v, conf, corr = jax.device_get((valid, sw.confident, corr))  # one wait on the device
     nv = max(int(v.sum()), 1)
     stats = {"mvs_confident": float((conf & v).sum() / nv), "mvs_correction": float(np.abs(corr)[v].sum() / nv)}
