@@ -163,7 +163,7 @@ def test_slam_keyframes_take_the_swept_depth(keep_scale):
     later ones) to sweep against store a depth much nearer the truth, and the run reports
     how much of it the sweep was sure of. The poses are the ground truth (``oracle_poses``): the test is of the
     keyframe path, not of tracking against a map seeded from a wrong prior. With
-    ``mvs_keep_scale`` the sweep corrects the shape only: the error is measured after the
+    ``mvs_keep_scale_q`` 0 the sweep corrects the shape only: the error is measured after the
     best scale for each keyframe (the prior's scale is the alignment's, off here)."""
     import sys
     from pathlib import Path
@@ -183,7 +183,8 @@ def test_slam_keyframes_take_the_swept_depth(keep_scale):
     bad = lambda fr: np.where(fr.depth < 1.8, fr.depth * 1.25, fr.depth * 0.6).astype(np.float32)  # noqa: E731
     # the agreement test judges depth by the prior, which is wrong here by design
     cfg = SlamConfig(**FAST).replace(kf_depth_mvs=True, lost_agreement=0.0, kf_depth_fuse=False, oracle_poses=True,
-                                     optimize_kf_poses=False, mvs_keep_scale=keep_scale)
+                                     optimize_kf_poses=False,
+                                     mvs_keep_scale_q=0.0 if keep_scale else 2.0)
     res = run(frames, cfg, bad)
     assert not res.diverged
     kf = [f for f in res.frame_info if f.get("keyframe") and "mvs_confident" in f]

@@ -110,8 +110,10 @@ DOCS: dict[str, str] = {
     "mvs_hypotheses": "Depth hypotheses of the sweep, evenly spaced in log over [1 / mvs_range, mvs_range] x the prior.",
     "mvs_range": "The sweep's largest factor between the true depth and the prior's.",
     "mvs_reduce": "The sweep runs on the images block-averaged by this factor (1 = full resolution).",
-    "mvs_keep_scale": "The sweep corrects the prior's shape only: the median of its confident log-factors is "
-    "taken out, so that the tracked baseline's scale (which lags) does not pass into the keyframe's depth.",
+    "mvs_keep_scale_q": "The sweep corrects the prior's shape only (the median of its confident log-factors taken "
+    "out, so that the tracked baseline's scale, which lags, does not pass into the keyframe) when the prior's "
+    "reliability at the keyframe (the mean map-agreement weight of prior_conf_tau) is at least this; below it the "
+    "sweep's scale is kept too (0 = always shape only, above 1 = never).",
     "mvs_sigma": "Spread of the sweep's corrections, as a fraction of the image width (Gaussian sigma).",
     # -- keyframes ----------------------------------------------------------------------
     "kf_iou": "New keyframe when covisibility IoU with the last keyframe is below this (and kf_min_dist holds).",
@@ -239,7 +241,7 @@ class SlamConfig:
     mvs_range: float = 3.0
     mvs_sigma: float = 0.06
     mvs_reduce: int = 1
-    mvs_keep_scale: bool = True
+    mvs_keep_scale_q: float = 0.45
 
     kf_iou: float = 0.9
     kf_min_dist: float = 0.05

@@ -79,12 +79,13 @@ def add_keyframe(state: SlamState, host: HostState, fd: FrameData, depth: jnp.nd
 
 
 def sweep_sources(state: SlamState, ref_rgb: jnp.ndarray, prior: jnp.ndarray, valid: jnp.ndarray, T_cw,
-                  slots: list[int], cam: Camera, cfg: SlamConfig) -> tuple[jnp.ndarray, dict]:
+                  slots: list[int], cam: Camera, cfg: SlamConfig, keep_scale: bool = False) -> tuple[jnp.ndarray, dict]:
     """The prior ``[H, W]`` of a view at ``T_cw`` with its shape corrected by a depth sweep
     against the keyframes ``slots`` at their current poses (:mod:`udgs_jax.depth.multiview`).
     The sources are padded to ``mvs_sources`` slots (the padding masked) so that the sweep
     compiles once. Returns ``(depth, {"mvs_confident", "mvs_correction"})``: the fraction
-    of valid pixels the sweep was sure of and the mean |log factor| applied."""
+    of valid pixels the sweep was sure of and the mean |log factor| applied. ``keep_scale``:
+    the sweep corrects the prior's shape, not its scale (:func:`keeps_scale`)."""
     n = cfg.mvs_sources
     slots = list(slots)[:n]
     ok = np.array([j < len(slots) for j in range(n)])
@@ -94,22 +95,37 @@ def sweep_sources(state: SlamState, ref_rgb: jnp.ndarray, prior: jnp.ndarray, va
     T_src_ref = kfs.poses[idx] @ jnp.linalg.inv(jnp.asarray(T_cw, jnp.float32))[None]
     sw = MV.sweep_depth_reduced(ref_rgb, src_rgb, T_src_ref, prior, valid, cam, cfg.mvs_reduce,
                                 n_hyp=cfg.mvs_hypotheses, s_max=cfg.mvs_range, src_ok=jnp.asarray(ok))
-    out, corr = MV.corrected_prior(prior, valid, sw, sigma=cfg.mvs_sigma * cam.width, keep_scale=cfg.mvs_keep_scale)
+    out, corr = MV.corrected_prior(prior, valid, sw, sigma=cfg.mvs_sigma * cam.width, keep_scale=keep_scale)
     v, conf, corr = jax.device_get((valid, sw.confident, corr))  # one wait on the device
     nv = max(int(v.sum()), 1)
     stats = {"mvs_confident": float((conf & v).sum() / nv), "mvs_correction": float(np.abs(corr)[v].sum() / nv)}
     return out, stats
 
 
+def keeps_scale(reliability: float, cfg: SlamConfig) -> bool:
+    """Whether the depth sweep keeps the prior's scale (``corrected_prior``'s ``keep_scale``)
+    given the prior's reliability at this keyframe (``track_step``'s ``q``): at or above
+    ``mvs_keep_scale_q``.
+
+    The sweep's depths have the scale of the tracked poses it triangulates with, whose
+    translation runs a few percent short; handed to every keyframe, that scale shrank the
+    monocular map by 12 % over fr3_teddy with an exact prior (experiments/results/
+    prior_study.md). A reliable prior keeps its own (aligned) scale; an unreliable one
+    (FastDepth, whose frame-to-frame scale the damped alignment follows only in part) is
+    better served by the sweep's, which agrees with the map around it."""
+    return float(reliability) >= cfg.mvs_keep_scale_q
+
+
 def multiview_depth(state: SlamState, n_keyframes: int, fd: FrameData, depth: jnp.ndarray, T_cw: np.ndarray,
-                    cam: Camera, cfg: SlamConfig) -> tuple[jnp.ndarray, dict]:
+                    cam: Camera, cfg: SlamConfig, keep_scale: bool = False) -> tuple[jnp.ndarray, dict]:
     """``kf_depth_mvs``: the depth a new keyframe takes (its target and seeds): the prior
     ``depth`` swept against the newest ``mvs_sources`` keyframes (:func:`sweep_sources`)."""
     slots = [n_keyframes - 1 - j for j in range(cfg.mvs_sources) if n_keyframes - 1 - j >= 0]
-    return sweep_sources(state, fd.rgb, depth, fd.depth_valid, T_cw, slots, cam, cfg)
+    return sweep_sources(state, fd.rgb, depth, fd.depth_valid, T_cw, slots, cam, cfg, keep_scale)
 
 
-def resweep_keyframe(state: SlamState, n_keyframes: int, cam: Camera, cfg: SlamConfig) -> tuple[SlamState, dict]:
+def resweep_keyframe(state: SlamState, n_keyframes: int, cam: Camera, cfg: SlamConfig,
+                     keep_scale: bool = False) -> tuple[SlamState, dict]:
     """``kf_depth_mvs``: once two keyframes follow it, keyframe ``n_keyframes - 3`` has its
     depth target swept again, against those two and the one before it. A keyframe's first
     sweep sees only earlier views, and the first two keyframes have too few to be swept at
@@ -121,7 +137,7 @@ def resweep_keyframe(state: SlamState, n_keyframes: int, cam: Camera, cfg: SlamC
     kfs = state.kfs
     slots = [j + 1, j + 2] + ([j - 1] if j >= 1 else [])
     d, st = sweep_sources(state, kfs.rgb[j].astype(jnp.float32) / 255.0, kfs.depth[j], kfs.depth_valid[j],
-                          kfs.poses[j], slots, cam, cfg)
+                          kfs.poses[j], slots, cam, cfg, keep_scale)
     state = state.replace(kfs=kfs.replace(depth=kfs.depth.at[j].set(d)))
     return state, {f"resweep_{k[4:]}": v for k, v in st.items()}
 

@@ -38,7 +38,7 @@ from udgs_jax.slam.config import SlamConfig
 from udgs_jax.slam.host import LOST, OK, RELOCALISED, HostState
 from udgs_jax.slam.inputs import SlamError, check_frame, frame_name, prepare_frame
 from udgs_jax.slam.mapping import map_step, refine_step, shutter_twist
-from udgs_jax.slam.new_keyframe import se3_log_jit, add_keyframe, multiview_depth, resweep_keyframe
+from udgs_jax.slam.new_keyframe import se3_log_jit, add_keyframe, keeps_scale, multiview_depth, resweep_keyframe
 from udgs_jax.slam.relocalise import relocalise, tracked_agreement
 from udgs_jax.slam.state import FrameData, SlamState, init_state
 from udgs_jax.slam.tracking import TrackInfo, render_view, track_step
@@ -253,14 +253,15 @@ def _next_frame(ss: Session, frame: Frame, fd: FrameData, times: dict, t0: float
     info_d.update(keyframe=kf, **kinfo)
     if kf:
         kf_depth = jnp.asarray(info.depth)
+        keep = keeps_scale(info.reliability, cfg)  # the prior's reliability picks whose scale the sweep keeps
         if cfg.kf_depth_mvs:
-            kf_depth, mvs = multiview_depth(state, host.n_keyframes, fd, kf_depth, pose_cw, cam, cfg)
-            info_d.update(mvs)
+            kf_depth, mvs = multiview_depth(state, host.n_keyframes, fd, kf_depth, pose_cw, cam, cfg, keep)
+            info_d.update(mvs, mvs_keep_scale=keep)
         need = insertion_mask(np.asarray(kf_depth), np.asarray(fd.depth_valid), info.alpha, info.depth_render,
                               cfg.insert_alpha, cfg.insert_depth_err, np.asarray(fd.rgb_valid))
         state, host, edits = add_keyframe(state, host, fd, kf_depth, i, pose_cw, info.visible, need, cam, cfg)
         if cfg.kf_depth_mvs:
-            state, mvs = resweep_keyframe(state, host.n_keyframes, cam, cfg)
+            state, mvs = resweep_keyframe(state, host.n_keyframes, cam, cfg, keep)
             info_d.update(mvs)
         info_d["new"] = edits["new"]
         times["host"] += time.perf_counter() - t0

@@ -563,8 +563,9 @@ def track_step(state: SlamState, frame: FrameData, cam: Camera, cfg: SlamConfig)
     if cfg.align_depth != "none":
         depth = jnp.where(frame.depth_valid, s * depth + sh, 0.0)
     w = frame.depth_weight
-    if cfg.prior_conf == "map":
+    if out0 is not None:  # the prior's reliability q is reported (mvs_keep_scale_q) with or without its weights
         wc, q = prior_confidence(out0, depth, frame.depth_valid, cfg.prior_conf_tau)
+    if cfg.prior_conf == "map":
         if cfg.lambda_adapt:  # the depth term weighs (1 - lambda) q against the colour term
             wc = wc * q
         w = wc if w is None else w * wc
