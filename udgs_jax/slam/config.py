@@ -398,10 +398,12 @@ MONOCULAR: dict[str, Any] = {
     "align_anchor_kfs": 3,
     "align_gain": 0.3,
     "align_max_step": 0.02,
-    # a prior pixel that disagrees with an opaque map weighs less, and a frame whose prior
-    # disagrees overall moves weight to the colour term
-    "prior_conf": "map",
-    "lambda_adapt": True,
+    # No map-agreement weights on the prior (prior_conf "map", lambda_adapt): they weigh the
+    # prior down wherever the map disagrees, so an error the map has taken on is confirmed
+    # rather than corrected (experiments/results/prior_study.md, 2026-12-22: fr3_teddy, simulated
+    # prior at AbsRel 0.08, 2.05 -> 1.33 cm and +0.4 dB without them; fr1_xyz FastDepth 0.339 ->
+    # 0.335 cm, 25.50 dB both; fr1_xyz simulated 0.318 -> 0.316 cm). The prior's reliability q
+    # is still measured: it picks whose scale the depth sweep keeps (mvs_keep_scale_q).
     # gross prior errors (FastDepth's aligned AbsRel 0.3-0.8) must not pull the pose or the map
     "geo_kernel": "cauchy",
     # a keyframe's depth target becomes the prior fused with the multi-view map
