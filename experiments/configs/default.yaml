@@ -110,7 +110,7 @@ mvs_range: 3.0
 mvs_sigma: 0.06
 # The sweep runs on the images block-averaged by this factor (1 = full resolution).
 mvs_reduce: 1
-# The sweep corrects the prior's shape only (the median of its confident log-factors taken out, so that the tracked baseline's scale, which lags, does not pass into the keyframe) when the prior's reliability at the keyframe (the mean map-agreement weight of prior_conf_tau) is at least this; below it the sweep's scale is kept too (0 = always shape only, above 1 = never).
+# The sweep corrects the prior's shape only (the median of its confident log-factors taken out, so that the tracked baseline's scale, which lags, does not pass into the keyframe) when the prior's reliability at the keyframe (q: the mean over the map's opaque pixels of 1 / (1 + (e / prior_conf_tau)^2), e the relative disagreement) is at least this; below it the sweep's scale is kept too (0 = always shape only, above 1 = never).
 mvs_keep_scale_q: 0.45
 # New keyframe when covisibility IoU with the last keyframe is below this (and kf_min_dist holds).
 kf_iou: 0.9

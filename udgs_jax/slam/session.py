@@ -253,7 +253,9 @@ def _next_frame(ss: Session, frame: Frame, fd: FrameData, times: dict, t0: float
     info_d.update(keyframe=kf, **kinfo)
     if kf:
         kf_depth = jnp.asarray(info.depth)
-        keep = keeps_scale(info.reliability, cfg)  # the prior's reliability picks whose scale the sweep keeps
+        # the prior's reliability in this frame picks whose scale the sweep keeps, for this
+        # keyframe's sweep and for the resweep of the keyframe two before it
+        keep = keeps_scale(info.reliability, cfg)
         if cfg.kf_depth_mvs:
             kf_depth, mvs = multiview_depth(state, host.n_keyframes, fd, kf_depth, pose_cw, cam, cfg, keep)
             info_d.update(mvs, mvs_keep_scale=keep)
