@@ -219,16 +219,20 @@ def seed_gaussians(
 def insertion_mask(
     depth_obs: np.ndarray, valid: np.ndarray, alpha: np.ndarray, depth_render: np.ndarray,
     alpha_thresh: float = 0.5, depth_err: float = 0.1, rgb_valid: Optional[np.ndarray] = None,
+    behind: bool = True,
 ) -> np.ndarray:
     """bool [H, W]: where the map does not explain the frame.
 
     Rendered opacity below ``alpha_thresh`` (anywhere with a usable colour: holes in the
     depth are seeded too), or, where the depth is valid, an expected depth ``D_hat /
-    alpha`` off by more than ``depth_err`` (relative)."""
+    alpha`` off by more than ``depth_err`` (relative). With ``behind=False`` only an
+    observation in front of the map counts: a point seeded behind the map's surface is
+    hidden from the very view that seeds it."""
     alpha = np.asarray(alpha, np.float32)
     d_hat = np.asarray(depth_render, np.float32) / np.maximum(alpha, 1e-6)
     d = np.asarray(depth_obs, np.float32)
     valid = np.asarray(valid, bool)
-    err = valid & (np.abs(d_hat - d) > depth_err * np.maximum(d, 1e-6))
+    off = (d_hat - d) if not behind else np.abs(d_hat - d)
+    err = valid & (off > depth_err * np.maximum(d, 1e-6))
     usable = np.ones_like(valid) if rgb_valid is None else np.asarray(rgb_valid, bool)
     return usable & ((alpha < alpha_thresh) | err)

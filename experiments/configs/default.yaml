@@ -112,6 +112,8 @@ mvs_sigma: 0.06
 mvs_reduce: 1
 # The sweep corrects the prior's shape only (the median of its confident log-factors taken out, so that the tracked baseline's scale, which lags, does not pass into the keyframe) when the prior's reliability at the keyframe (q: the mean over the map's opaque pixels of 1 / (1 + (e / prior_conf_tau)^2), e the relative disagreement) is at least this; below it the sweep's scale is kept too (0 = always shape only, above 1 = never).
 mvs_keep_scale_q: 0.45
+# When a keyframe is swept again (kf_depth_mvs), the Gaussians it seeded move along its rays to the corrected depth, their size with it.
+mvs_reseat: false
 # New keyframe when covisibility IoU with the last keyframe is below this (and kf_min_dist holds).
 kf_iou: 0.9
 # ... and translation since the last keyframe exceeds this fraction of its median depth.
@@ -184,6 +186,8 @@ insert_fill_holes: true
 insert_alpha: 0.5
 # ... or where |D/alpha - D_obs| exceeds this fraction of D_obs.
 insert_depth_err: 0.1
+# Count a depth observation behind the map's surface (D_obs > D/alpha) as unexplained too; false: only one in front of it (a point seeded behind the surface is hidden from the view that seeds it).
+insert_behind: true
 # Densify (3DGS clone/split, udgs_jax/densify.py) at each keyframe the Gaussians whose average view-space gradient since the previous keyframe exceeds this (3DGS 2e-4; 0 = off).
 densify_grad: 0.0
 # A densified Gaussian projecting to at most this many pixels (std. dev.) in the new keyframe is cloned, a larger one split in two.

@@ -115,6 +115,8 @@ DOCS: dict[str, str] = {
     "reliability at the keyframe (q: the mean over the map's opaque pixels of 1 / (1 + (e / prior_conf_tau)^2), e the "
     "relative disagreement) is at least this; below it the sweep's scale is kept too (0 = always shape only, above 1 = "
     "never).",
+    "mvs_reseat": "When a keyframe is swept again (kf_depth_mvs), the Gaussians it seeded move along its rays to the "
+    "corrected depth, their size with it.",
     "mvs_sigma": "Spread of the sweep's corrections, as a fraction of the image width (Gaussian sigma).",
     # -- keyframes ----------------------------------------------------------------------
     "kf_iou": "New keyframe when covisibility IoU with the last keyframe is below this (and kf_min_dist holds).",
@@ -165,6 +167,8 @@ DOCS: dict[str, str] = {
     "(far walls beyond the sensor's range, shadows beside silhouettes).",
     "insert_alpha": "Insert where rendered opacity is below this ...",
     "insert_depth_err": "... or where |D/alpha - D_obs| exceeds this fraction of D_obs.",
+    "insert_behind": "Count a depth observation behind the map's surface (D_obs > D/alpha) as unexplained too; "
+    "false: only one in front of it (a point seeded behind the surface is hidden from the view that seeds it).",
     "densify_grad": "Densify (3DGS clone/split, udgs_jax/densify.py) at each keyframe the Gaussians whose "
     "average view-space gradient since the previous keyframe exceeds this (3DGS 2e-4; 0 = off).",
     "densify_split_px": "A densified Gaussian projecting to at most this many pixels (std. dev.) in the "
@@ -243,6 +247,7 @@ class SlamConfig:
     mvs_sigma: float = 0.06
     mvs_reduce: int = 1
     mvs_keep_scale_q: float = 0.45
+    mvs_reseat: bool = False
 
     kf_iou: float = 0.9
     kf_min_dist: float = 0.05
@@ -282,6 +287,7 @@ class SlamConfig:
     insert_fill_holes: bool = True
     insert_alpha: float = 0.5
     insert_depth_err: float = 0.1
+    insert_behind: bool = True
     densify_grad: float = 0.0
     densify_split_px: float = 2.0
     densify_max_new: int = 0

@@ -138,8 +138,50 @@ def resweep_keyframe(state: SlamState, n_keyframes: int, cam: Camera, cfg: SlamC
     slots = [j + 1, j + 2] + ([j - 1] if j >= 1 else [])
     d, st = sweep_sources(state, kfs.rgb[j].astype(jnp.float32) / 255.0, kfs.depth[j], kfs.depth_valid[j],
                           kfs.poses[j], slots, cam, cfg, keep_scale)
-    state = state.replace(kfs=kfs.replace(depth=kfs.depth.at[j].set(d)))
+    if cfg.mvs_reseat:
+        state, st["mvs_reseated"] = reseat_gaussians(state, j, kfs.depth[j], d, cam)
+    state = state.replace(kfs=state.kfs.replace(depth=state.kfs.depth.at[j].set(d)))
     return state, {f"resweep_{k[4:]}": v for k, v in st.items()}
+
+
+def reseat_gaussians(state: SlamState, j: int, d_old: jnp.ndarray, d_new: jnp.ndarray, cam: Camera,
+                     max_factor: float = 2.0) -> tuple[SlamState, int]:
+    """The Gaussians keyframe ``j`` seeded follow its depth target from ``d_old`` to
+    ``d_new`` (float32 [H, W], 0 where invalid): each centre moves along keyframe ``j``'s
+    ray through it by the ratio of the two depths at its pixel, and its size with it, so
+    that it covers the same pixels. The resweep corrects a keyframe's depth once later
+    views exist; without this its Gaussians, seeded from the uncorrected prior, stay
+    where the prior put them (mapping moves them only slowly, and seeding puts new ones in
+    front of them), and the first keyframes, the map's scale anchor, keep the prior's
+    shape error. Returns ``(state, number moved)``."""
+    g = state.gmap
+    active, kf_id, means, log_scales = jax.device_get((g.active, g.kf_id, g.means, g.log_scales))
+    idx = np.flatnonzero(active & (kf_id == j))
+    if len(idx) == 0:
+        return state, 0
+    T = np.asarray(state.kfs.poses[j], np.float64)
+    pc = means[idx].astype(np.float64) @ T[:3, :3].T + T[:3, 3]
+    z = pc[:, 2]
+    zs = np.where(z > 1e-6, z, 1.0)
+    iu = np.rint(cam.fx * pc[:, 0] / zs + cam.cx).astype(np.int64)
+    iv = np.rint(cam.fy * pc[:, 1] / zs + cam.cy).astype(np.int64)
+    inside = (z > 1e-6) & (iu >= 0) & (iu < cam.width) & (iv >= 0) & (iv < cam.height)
+    d0, d1 = np.asarray(d_old, np.float64), np.asarray(d_new, np.float64)
+    iu, iv = np.clip(iu, 0, cam.width - 1), np.clip(iv, 0, cam.height - 1)
+    a, b = d0[iv, iu], d1[iv, iu]
+    ok = inside & (a > 0) & (b > 0)
+    r = np.clip(np.where(ok, b / np.where(ok, a, 1.0), 1.0), 1.0 / max_factor, max_factor)
+    moved = ok & (np.abs(np.log(r)) > 1e-4)
+    idx, r, pc = idx[moved], r[moved], pc[moved]
+    if len(idx) == 0:
+        return state, 0
+    xw = (pc * r[:, None] - T[:3, 3]) @ T[:3, :3]
+    means = means.copy()
+    log_scales = log_scales.copy()
+    means[idx] = xw.astype(np.float32)
+    log_scales[idx] += np.log(r).astype(np.float32)[:, None]
+    gmap = g.replace(means=jnp.asarray(means), log_scales=jnp.asarray(log_scales))
+    return _edited(state, gmap, idx, False, None), int(len(idx))
 
 
 def store_keyframe(state: SlamState, slot: int, fd: FrameData, depth: jnp.ndarray, T_cw: np.ndarray, frame_idx: int,

@@ -260,7 +260,8 @@ def _next_frame(ss: Session, frame: Frame, fd: FrameData, times: dict, t0: float
             kf_depth, mvs = multiview_depth(state, host.n_keyframes, fd, kf_depth, pose_cw, cam, cfg, keep)
             info_d.update(mvs, mvs_keep_scale=keep)
         need = insertion_mask(np.asarray(kf_depth), np.asarray(fd.depth_valid), info.alpha, info.depth_render,
-                              cfg.insert_alpha, cfg.insert_depth_err, np.asarray(fd.rgb_valid))
+                              cfg.insert_alpha, cfg.insert_depth_err, np.asarray(fd.rgb_valid),
+                              cfg.insert_behind)
         state, host, edits = add_keyframe(state, host, fd, kf_depth, i, pose_cw, info.visible, need, cam, cfg)
         if cfg.kf_depth_mvs:
             state, mvs = resweep_keyframe(state, host.n_keyframes, cam, cfg, keep)
