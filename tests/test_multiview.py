@@ -242,3 +242,106 @@ def test_multiview_check_on_real_frames(shared_dir, capsys):
     # less well than fr3_teddy's, multiview.md)
     assert confident > 0.05 and median_err < 0.06 and within > 0.6
     assert rel_fixed < 0.8 * rel_prior
+
+
+@pytest.mark.parametrize("smooth", [0.0, 6.0])
+def test_reseat_moves_a_keyframes_own_gaussians_along_its_rays(smooth):
+    """``mvs_reseat``: after keyframe 0's depth target goes from ``d_old`` to ``d_new``, each
+    Gaussian it seeded sits at ``d_new / d_old`` (at its pixel) times its old camera-space
+    position, on the same pixel, its size scaled alike; other keyframes' Gaussians, inactive
+    slots and Gaussians over pixels without depth stay where they were. Smoothed
+    (``mvs_reseat_sigma``), a constant ratio stays that constant up to the hole's edge."""
+    from udgs_jax.slam import SlamConfig
+    from udgs_jax.slam.new_keyframe import reseat_gaussians
+    from udgs_jax.slam.state import init_state
+
+    rng = np.random.default_rng(0)
+    cfg = SlamConfig(capacity=64)
+    state = init_state(CAM, cfg)
+    # keyframe 0 somewhere off the origin, turned a little
+    a = 0.2
+    T = np.eye(4)
+    T[:3, :3] = [[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]]
+    T[:3, 3] = [0.1, -0.05, 0.3]
+    n = 40
+    u = rng.uniform(2, CAM.width - 3, n)
+    v = rng.uniform(2, CAM.height - 3, n)
+    z = rng.uniform(1.0, 3.0, n)
+    pc = np.stack([(u - CAM.cx) / CAM.fx * z, (v - CAM.cy) / CAM.fy * z, z], -1)
+    means = np.zeros((64, 3), np.float32)
+    means[:n] = (pc - T[:3, 3]) @ T[:3, :3]
+    kf_id = np.full(64, -1, np.int32)
+    kf_id[:n] = np.where(np.arange(n) % 4 == 3, 1, 0)
+    active = np.zeros(64, bool)
+    active[:n] = np.arange(n) != 5  # slot 5: kf 0's, but free
+    log_s = np.full((64, 3), -4.0, np.float32)
+    g = state.gmap.replace(means=jnp.asarray(means), kf_id=jnp.asarray(kf_id), active=jnp.asarray(active),
+                           log_scales=jnp.asarray(log_s))
+    state = state.replace(gmap=g, kfs=state.kfs.replace(poses=state.kfs.poses.at[0].set(jnp.asarray(T, jnp.float32))))
+    d_old = np.full((CAM.height, CAM.width), 2.0, np.float32)
+    if smooth:
+        ratio = np.full((CAM.height, CAM.width), 1.25)
+    else:
+        ratio = np.where(np.arange(CAM.width)[None, :] < CAM.width // 2, 1.3, 0.7) * np.ones((CAM.height, 1))
+    d_new = (d_old * ratio).astype(np.float32)
+    d_new[: CAM.height // 4] = 0.0  # no depth there: nothing to follow
+    out, moved = reseat_gaussians(state, 0, jnp.asarray(d_old), jnp.asarray(d_new), CAM, smooth=smooth)
+    new_means = np.asarray(out.gmap.means, np.float64)
+    new_pc = new_means[:n] @ T[:3, :3].T + T[:3, 3]
+    iu, iv = np.rint(u).astype(int), np.rint(v).astype(int)
+    follow = active[:n] & (kf_id[:n] == 0) & (iv >= CAM.height // 4)
+    r = np.where(follow, ratio[iv, iu], 1.0)
+    assert moved == int(follow.sum()) > 10
+    np.testing.assert_allclose(new_pc, pc * r[:, None], rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(out.gmap.log_scales)[:n], log_s[:n] + np.log(r)[:, None], atol=1e-5)
+    np.testing.assert_array_equal(np.asarray(out.gmap.means)[n:], means[n:])
+
+
+def _seeded_depth_error(res, frames, slot: int) -> float:
+    """Median |z - z_true| / z_true of the Gaussians keyframe ``slot`` seeded, in its view."""
+    g = res.state.gmap
+    sel = np.asarray(g.active) & (np.asarray(g.kf_id) == slot)
+    T = np.asarray(res.state.kfs.poses[slot], np.float64)
+    pc = np.asarray(g.means, np.float64)[sel] @ T[:3, :3].T + T[:3, 3]
+    iu = np.clip(np.rint(CAM.fx * pc[:, 0] / pc[:, 2] + CAM.cx).astype(int), 0, CAM.width - 1)
+    iv = np.clip(np.rint(CAM.fy * pc[:, 1] / pc[:, 2] + CAM.cy).astype(int), 0, CAM.height - 1)
+    true = frames[res.kf_frames[slot]].depth[iv, iu]
+    return float(np.median(np.abs(pc[:, 2] - true) / true))
+
+
+@pytest.mark.parametrize("reseat", [pytest.param(False, marks=pytest.mark.slow), True])
+def test_slam_reseat_moves_the_first_keyframes_gaussians(reseat):
+    """``mvs_reseat`` in a run over the ray-cast scene with an unreliable prior (the board
+    and the wall at the wrong depth ratio, 25 and 40 % off): the first keyframe cannot be
+    swept when it is made, so its Gaussians start at the prior's wrong depths; once it is
+    swept again they follow, and end much nearer the true surface than mapping alone
+    brings them (measured: median error 0.075 with, 0.39 without; the run without is
+    marked slow)."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from test_slam import FAST  # noqa: E402
+
+    from udgs_jax.data.tum import Frame
+    from udgs_jax.slam import SlamConfig, run
+
+    frames = []
+    for k in range(9):
+        T_cw = _pose(0.025 * k, 0.008 * k)
+        rgb, depth = _render(CAM, T_cw)
+        frames.append(Frame(k, 0.1 * k, (rgb * 255).round().astype(np.uint8), depth, np.linalg.inv(T_cw),
+                            np.ones((CAM.height, CAM.width), bool), CAM))
+    bad = lambda fr: np.where(fr.depth < 1.8, fr.depth * 1.25, fr.depth * 0.6).astype(np.float32)  # noqa: E731
+    cfg = SlamConfig(**FAST).replace(kf_depth_mvs=True, lost_agreement=0.0, kf_depth_fuse=False, oracle_poses=True,
+                                     optimize_kf_poses=False, mvs_keep_scale_q=2.0, mvs_reseat=reseat)
+    res = run(frames, cfg, bad)
+    assert len(res.kf_frames) >= 3
+    moved = [f.get("resweep_reseated", 0) for f in res.frame_info if f.get("keyframe")]
+    err = _seeded_depth_error(res, frames, 0)
+    if reseat:
+        assert sum(moved) > 0
+        assert err < 0.15, err
+    else:
+        assert sum(moved) == 0
+        assert err > 0.25, err  # mapping alone leaves them near the prior's depths

@@ -112,8 +112,10 @@ mvs_sigma: 0.06
 mvs_reduce: 1
 # The sweep corrects the prior's shape only (the median of its confident log-factors taken out, so that the tracked baseline's scale, which lags, does not pass into the keyframe) when the prior's reliability at the keyframe (q: the mean over the map's opaque pixels of 1 / (1 + (e / prior_conf_tau)^2), e the relative disagreement) is at least this; below it the sweep's scale is kept too (0 = always shape only, above 1 = never).
 mvs_keep_scale_q: 0.45
-# When a keyframe is swept again (kf_depth_mvs), the Gaussians it seeded move along its rays to the corrected depth, their size with it.
+# When a keyframe is swept again (kf_depth_mvs) and the prior is unreliable (below mvs_keep_scale_q), the Gaussians it seeded move along its rays to the corrected depth, their size with it; the resweep then runs before the new keyframe seeds, which sees the moved map.
 mvs_reseat: false
+# The reseat follows the correction smoothed by a Gaussian of this fraction of the image width (0: each Gaussian follows its own pixel's depth).
+mvs_reseat_sigma: 0.0
 # New keyframe when covisibility IoU with the last keyframe is below this (and kf_min_dist holds).
 kf_iou: 0.9
 # ... and translation since the last keyframe exceeds this fraction of its median depth.

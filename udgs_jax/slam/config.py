@@ -115,8 +115,11 @@ DOCS: dict[str, str] = {
     "reliability at the keyframe (q: the mean over the map's opaque pixels of 1 / (1 + (e / prior_conf_tau)^2), e the "
     "relative disagreement) is at least this; below it the sweep's scale is kept too (0 = always shape only, above 1 = "
     "never).",
-    "mvs_reseat": "When a keyframe is swept again (kf_depth_mvs), the Gaussians it seeded move along its rays to the "
-    "corrected depth, their size with it.",
+    "mvs_reseat": "When a keyframe is swept again (kf_depth_mvs) and the prior is unreliable (below mvs_keep_scale_q), "
+    "the Gaussians it seeded move along its rays to the corrected depth, their size with it; the resweep then runs "
+    "before the new keyframe seeds, which sees the moved map.",
+    "mvs_reseat_sigma": "The reseat follows the correction smoothed by a Gaussian of this fraction of the image "
+    "width (0: each Gaussian follows its own pixel's depth).",
     "mvs_sigma": "Spread of the sweep's corrections, as a fraction of the image width (Gaussian sigma).",
     # -- keyframes ----------------------------------------------------------------------
     "kf_iou": "New keyframe when covisibility IoU with the last keyframe is below this (and kf_min_dist holds).",
@@ -248,6 +251,7 @@ class SlamConfig:
     mvs_reduce: int = 1
     mvs_keep_scale_q: float = 0.45
     mvs_reseat: bool = False
+    mvs_reseat_sigma: float = 0.0
 
     kf_iou: float = 0.9
     kf_min_dist: float = 0.05

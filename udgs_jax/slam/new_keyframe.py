@@ -6,7 +6,9 @@ the keyframe goes into its buffer slot (the buffer doubles when full), densifica
 mapping's view-space gradients say the map is under-reconstructed, seeding where the map
 does not explain the frame (the map doubles when full, nothing is dropped), pruning, and
 the local window update; with ``kf_depth_mvs`` the keyframe two before it is then swept
-again against the two that follow it (:func:`resweep_keyframe`). Each edit that rewrites
+again against the two that follow it (:func:`resweep_keyframe`; with ``mvs_reseat`` before
+the seeding, and the Gaussians that keyframe seeded follow its corrected depth,
+:func:`reseat_gaussians`). Each edit that rewrites
 Gaussian slots resets their optimiser moments; a capacity change grows the optimiser
 state with it (one re-jit).
 """
@@ -79,20 +81,28 @@ def add_keyframe(state: SlamState, host: HostState, fd: FrameData, depth: jnp.nd
 
 
 def sweep_sources(state: SlamState, ref_rgb: jnp.ndarray, prior: jnp.ndarray, valid: jnp.ndarray, T_cw,
-                  slots: list[int], cam: Camera, cfg: SlamConfig, keep_scale: bool = False) -> tuple[jnp.ndarray, dict]:
+                  slots: list[int], cam: Camera, cfg: SlamConfig, keep_scale: bool = False,
+                  pending: Optional[tuple] = None) -> tuple[jnp.ndarray, dict]:
     """The prior ``[H, W]`` of a view at ``T_cw`` with its shape corrected by a depth sweep
     against the keyframes ``slots`` at their current poses (:mod:`udgs_jax.depth.multiview`).
     The sources are padded to ``mvs_sources`` slots (the padding masked) so that the sweep
     compiles once. Returns ``(depth, {"mvs_confident", "mvs_correction"})``: the fraction
     of valid pixels the sweep was sure of and the mean |log factor| applied. ``keep_scale``:
-    the sweep corrects the prior's shape, not its scale (:func:`keeps_scale`)."""
+    the sweep corrects the prior's shape, not its scale (:func:`keeps_scale`). ``pending``:
+    ``(slot, rgb [H, W, 3], T_cw)`` of a keyframe not yet in its buffer slot, to be used
+    for that slot."""
     n = cfg.mvs_sources
     slots = list(slots)[:n]
     ok = np.array([j < len(slots) for j in range(n)])
     idx = np.array([slots[j] if j < len(slots) else (slots[0] if slots else 0) for j in range(n)])
     kfs = state.kfs
     src_rgb = kfs.rgb[idx].astype(jnp.float32) / 255.0
-    T_src_ref = kfs.poses[idx] @ jnp.linalg.inv(jnp.asarray(T_cw, jnp.float32))[None]
+    poses = kfs.poses[idx]
+    if pending is not None:
+        sel = jnp.asarray(idx == pending[0])
+        src_rgb = jnp.where(sel[:, None, None, None], jnp.asarray(pending[1], jnp.float32)[None], src_rgb)
+        poses = jnp.where(sel[:, None, None], jnp.asarray(pending[2], jnp.float32)[None], poses)
+    T_src_ref = poses @ jnp.linalg.inv(jnp.asarray(T_cw, jnp.float32))[None]
     sw = MV.sweep_depth_reduced(ref_rgb, src_rgb, T_src_ref, prior, valid, cam, cfg.mvs_reduce,
                                 n_hyp=cfg.mvs_hypotheses, s_max=cfg.mvs_range, src_ok=jnp.asarray(ok))
     out, corr = MV.corrected_prior(prior, valid, sw, sigma=cfg.mvs_sigma * cam.width, keep_scale=keep_scale)
@@ -125,27 +135,31 @@ def multiview_depth(state: SlamState, n_keyframes: int, fd: FrameData, depth: jn
 
 
 def resweep_keyframe(state: SlamState, n_keyframes: int, cam: Camera, cfg: SlamConfig,
-                     keep_scale: bool = False) -> tuple[SlamState, dict]:
+                     keep_scale: bool = False, pending: Optional[tuple] = None) -> tuple[SlamState, dict]:
     """``kf_depth_mvs``: once two keyframes follow it, keyframe ``n_keyframes - 3`` has its
     depth target swept again, against those two and the one before it. A keyframe's first
     sweep sees only earlier views, and the first two keyframes have too few to be swept at
     all: they keep the prior's shape error, and being the map's scale anchor
-    (``align_anchor_kfs``) they would hand it on to every later frame's alignment."""
+    (``align_anchor_kfs``) they would hand it on to every later frame's alignment.
+    ``pending``: the newest keyframe, not yet stored (:func:`sweep_sources`)."""
     j = n_keyframes - 3
     if j < 0:
         return state, {}
     kfs = state.kfs
     slots = [j + 1, j + 2] + ([j - 1] if j >= 1 else [])
     d, st = sweep_sources(state, kfs.rgb[j].astype(jnp.float32) / 255.0, kfs.depth[j], kfs.depth_valid[j],
-                          kfs.poses[j], slots, cam, cfg, keep_scale)
-    if cfg.mvs_reseat:
-        state, st["mvs_reseated"] = reseat_gaussians(state, j, kfs.depth[j], d, cam)
+                          kfs.poses[j], slots, cam, cfg, keep_scale, pending)
+    # a reliable prior (the sweep keeps its scale) seeded well: moving its Gaussians to the
+    # sweep's depth would only add the sweep's noise
+    if cfg.mvs_reseat and not keep_scale:
+        state, st["mvs_reseated"] = reseat_gaussians(state, j, kfs.depth[j], d, cam,
+                                                     smooth=cfg.mvs_reseat_sigma * cam.width)
     state = state.replace(kfs=state.kfs.replace(depth=state.kfs.depth.at[j].set(d)))
     return state, {f"resweep_{k[4:]}": v for k, v in st.items()}
 
 
 def reseat_gaussians(state: SlamState, j: int, d_old: jnp.ndarray, d_new: jnp.ndarray, cam: Camera,
-                     max_factor: float = 2.0) -> tuple[SlamState, int]:
+                     smooth: float = 0.0, max_factor: float = 2.0) -> tuple[SlamState, int]:
     """The Gaussians keyframe ``j`` seeded follow its depth target from ``d_old`` to
     ``d_new`` (float32 [H, W], 0 where invalid): each centre moves along keyframe ``j``'s
     ray through it by the ratio of the two depths at its pixel, and its size with it, so
@@ -153,7 +167,10 @@ def reseat_gaussians(state: SlamState, j: int, d_old: jnp.ndarray, d_new: jnp.nd
     views exist; without this its Gaussians, seeded from the uncorrected prior, stay
     where the prior put them (mapping moves them only slowly, and seeding puts new ones in
     front of them), and the first keyframes, the map's scale anchor, keep the prior's
-    shape error. Returns ``(state, number moved)``."""
+    shape error. ``smooth`` > 0: the log-ratio is first smoothed by normalised convolution
+    with a Gaussian of that many pixels, so that the Gaussians follow the correction's low
+    frequencies (a network's error is mostly of low frequency) and not the sweep's
+    per-pixel noise. Returns ``(state, number moved)``."""
     g = state.gmap
     active, kf_id, means, log_scales = jax.device_get((g.active, g.kf_id, g.means, g.log_scales))
     idx = np.flatnonzero(active & (kf_id == j))
@@ -167,10 +184,16 @@ def reseat_gaussians(state: SlamState, j: int, d_old: jnp.ndarray, d_new: jnp.nd
     iv = np.rint(cam.fy * pc[:, 1] / zs + cam.cy).astype(np.int64)
     inside = (z > 1e-6) & (iu >= 0) & (iu < cam.width) & (iv >= 0) & (iv < cam.height)
     d0, d1 = np.asarray(d_old, np.float64), np.asarray(d_new, np.float64)
+    both = (d0 > 0) & (d1 > 0)
+    logr = np.where(both, np.log(np.where(both, d1, 1.0) / np.where(both, d0, 1.0)), 0.0)
+    if smooth > 0:
+        import cv2
+
+        w = cv2.GaussianBlur(both.astype(np.float64), (0, 0), smooth)
+        logr = np.where(both, cv2.GaussianBlur(logr, (0, 0), smooth) / np.maximum(w, 1e-6), 0.0)
     iu, iv = np.clip(iu, 0, cam.width - 1), np.clip(iv, 0, cam.height - 1)
-    a, b = d0[iv, iu], d1[iv, iu]
-    ok = inside & (a > 0) & (b > 0)
-    r = np.clip(np.where(ok, b / np.where(ok, a, 1.0), 1.0), 1.0 / max_factor, max_factor)
+    ok = inside & both[iv, iu]
+    r = np.clip(np.exp(np.where(ok, logr[iv, iu], 0.0)), 1.0 / max_factor, max_factor)
     moved = ok & (np.abs(np.log(r)) > 1e-4)
     idx, r, pc = idx[moved], r[moved], pc[moved]
     if len(idx) == 0:

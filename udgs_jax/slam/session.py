@@ -256,14 +256,25 @@ def _next_frame(ss: Session, frame: Frame, fd: FrameData, times: dict, t0: float
         # the prior's reliability in this frame picks whose scale the sweep keeps, for this
         # keyframe's sweep and for the resweep of the keyframe two before it
         keep = keeps_scale(info.reliability, cfg)
+        alpha, depth_render = info.alpha, info.depth_render
         if cfg.kf_depth_mvs:
             kf_depth, mvs = multiview_depth(state, host.n_keyframes, fd, kf_depth, pose_cw, cam, cfg, keep)
             info_d.update(mvs, mvs_keep_scale=keep)
-        need = insertion_mask(np.asarray(kf_depth), np.asarray(fd.depth_valid), info.alpha, info.depth_render,
+            if cfg.mvs_reseat:
+                # the keyframe two before is swept again now, this one among its sources, so
+                # that its Gaussians move before this keyframe seeds where they were
+                state, mvs = resweep_keyframe(state, host.n_keyframes + 1, cam, cfg, keep,
+                                              pending=(host.n_keyframes, fd.rgb, pose_cw))
+                info_d.update(mvs)
+                if mvs.get("resweep_reseated"):
+                    tw = None if cfg.map_readout == 0 else cfg.map_readout * se3_log_jit(state.velocity)
+                    out = render_view(state.gmap, jnp.asarray(pose_cw, jnp.float32), cam, rs_twist=tw)
+                    alpha, depth_render = out.alpha, out.depth
+        need = insertion_mask(np.asarray(kf_depth), np.asarray(fd.depth_valid), alpha, depth_render,
                               cfg.insert_alpha, cfg.insert_depth_err, np.asarray(fd.rgb_valid),
                               cfg.insert_behind)
         state, host, edits = add_keyframe(state, host, fd, kf_depth, i, pose_cw, info.visible, need, cam, cfg)
-        if cfg.kf_depth_mvs:
+        if cfg.kf_depth_mvs and not cfg.mvs_reseat:
             state, mvs = resweep_keyframe(state, host.n_keyframes, cam, cfg, keep)
             info_d.update(mvs)
         info_d["new"] = edits["new"]
