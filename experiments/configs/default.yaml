@@ -114,6 +114,10 @@ mvs_reduce: 1
 mvs_keep_scale_q: 0.45
 # When a keyframe is swept again (kf_depth_mvs) and the prior is unreliable (below mvs_keep_scale_q), the Gaussians it seeded move along its rays to the corrected depth, their size with it; the resweep then runs before the new keyframe seeds, which sees the moved map.
 mvs_reseat: false
+# mvs_reseat whatever the prior's reliability.
+mvs_reseat_all: false
+# A Gaussian whose reseat factor is within exp(+-this) of 1 stays where it is.
+mvs_reseat_min: 0.0
 # The reseat follows the correction smoothed by a Gaussian of this fraction of the image width (0: each Gaussian follows its own pixel's depth).
 mvs_reseat_sigma: 0.0
 # New keyframe when covisibility IoU with the last keyframe is below this (and kf_min_dist holds).

@@ -118,6 +118,8 @@ DOCS: dict[str, str] = {
     "mvs_reseat": "When a keyframe is swept again (kf_depth_mvs) and the prior is unreliable (below mvs_keep_scale_q), "
     "the Gaussians it seeded move along its rays to the corrected depth, their size with it; the resweep then runs "
     "before the new keyframe seeds, which sees the moved map.",
+    "mvs_reseat_all": "mvs_reseat whatever the prior's reliability.",
+    "mvs_reseat_min": "A Gaussian whose reseat factor is within exp(+-this) of 1 stays where it is.",
     "mvs_reseat_sigma": "The reseat follows the correction smoothed by a Gaussian of this fraction of the image "
     "width (0: each Gaussian follows its own pixel's depth).",
     "mvs_sigma": "Spread of the sweep's corrections, as a fraction of the image width (Gaussian sigma).",
@@ -252,6 +254,8 @@ class SlamConfig:
     mvs_keep_scale_q: float = 0.45
     mvs_reseat: bool = False
     mvs_reseat_sigma: float = 0.0
+    mvs_reseat_all: bool = False
+    mvs_reseat_min: float = 0.0
 
     kf_iou: float = 0.9
     kf_min_dist: float = 0.05

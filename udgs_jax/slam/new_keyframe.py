@@ -149,17 +149,16 @@ def resweep_keyframe(state: SlamState, n_keyframes: int, cam: Camera, cfg: SlamC
     slots = [j + 1, j + 2] + ([j - 1] if j >= 1 else [])
     d, st = sweep_sources(state, kfs.rgb[j].astype(jnp.float32) / 255.0, kfs.depth[j], kfs.depth_valid[j],
                           kfs.poses[j], slots, cam, cfg, keep_scale, pending)
-    # a reliable prior (the sweep keeps its scale) seeded well: moving its Gaussians to the
-    # sweep's depth would only add the sweep's noise
-    if cfg.mvs_reseat and not keep_scale:
+    if cfg.mvs_reseat and (cfg.mvs_reseat_all or not keep_scale):
         state, st["mvs_reseated"] = reseat_gaussians(state, j, kfs.depth[j], d, cam,
-                                                     smooth=cfg.mvs_reseat_sigma * cam.width)
+                                                     smooth=cfg.mvs_reseat_sigma * cam.width,
+                                                     min_log=cfg.mvs_reseat_min)
     state = state.replace(kfs=state.kfs.replace(depth=state.kfs.depth.at[j].set(d)))
     return state, {f"resweep_{k[4:]}": v for k, v in st.items()}
 
 
 def reseat_gaussians(state: SlamState, j: int, d_old: jnp.ndarray, d_new: jnp.ndarray, cam: Camera,
-                     smooth: float = 0.0, max_factor: float = 2.0) -> tuple[SlamState, int]:
+                     smooth: float = 0.0, min_log: float = 0.0, max_factor: float = 2.0) -> tuple[SlamState, int]:
     """The Gaussians keyframe ``j`` seeded follow its depth target from ``d_old`` to
     ``d_new`` (float32 [H, W], 0 where invalid): each centre moves along keyframe ``j``'s
     ray through it by the ratio of the two depths at its pixel, and its size with it, so
@@ -170,7 +169,8 @@ def reseat_gaussians(state: SlamState, j: int, d_old: jnp.ndarray, d_new: jnp.nd
     shape error. ``smooth`` > 0: the log-ratio is first smoothed by normalised convolution
     with a Gaussian of that many pixels, so that the Gaussians follow the correction's low
     frequencies (a network's error is mostly of low frequency) and not the sweep's
-    per-pixel noise. Returns ``(state, number moved)``."""
+    per-pixel noise. A Gaussian whose factor is within ``exp(+-min_log)`` of 1 stays: a
+    correction that small is within the sweep's noise. Returns ``(state, number moved)``."""
     g = state.gmap
     active, kf_id, means, log_scales = jax.device_get((g.active, g.kf_id, g.means, g.log_scales))
     idx = np.flatnonzero(active & (kf_id == j))
@@ -194,7 +194,7 @@ def reseat_gaussians(state: SlamState, j: int, d_old: jnp.ndarray, d_new: jnp.nd
     iu, iv = np.clip(iu, 0, cam.width - 1), np.clip(iv, 0, cam.height - 1)
     ok = inside & both[iv, iu]
     r = np.clip(np.exp(np.where(ok, logr[iv, iu], 0.0)), 1.0 / max_factor, max_factor)
-    moved = ok & (np.abs(np.log(r)) > 1e-4)
+    moved = ok & (np.abs(np.log(r)) > max(min_log, 1e-4))
     idx, r, pc = idx[moved], r[moved], pc[moved]
     if len(idx) == 0:
         return state, 0
