@@ -105,6 +105,28 @@ def test_smooth_log_scale_cannot_run_away():
     assert float(smooth_log_scale(jnp.asarray(0.1), jnp.asarray(0.5), jnp.asarray(True), 1.0, 0.0)) == pytest.approx(0.5)
 
 
+def test_smooth_log_scale_leak_bounds_a_drifting_map():
+    # the map's scale walks away steadily (each measurement 0.01 further): without the leak
+    # the running scale follows it without bound; with it, it settles where the pull of the
+    # measurements and the decay balance, and with no measurement it returns to the network's
+    prev0 = prev1 = jnp.asarray(0.0)
+    for t in range(300):
+        meas = jnp.asarray(-0.01 * t)
+        prev0 = smooth_log_scale(prev0, meas, jnp.asarray(True), 0.3, 0.02)
+        prev1 = smooth_log_scale(prev1, meas, jnp.asarray(True), 0.3, 0.02, leak=0.05)
+    assert float(prev0) < -2.5
+    # the step is capped at 0.02, so it settles where (1 - leak)(prev - 0.02) = prev
+    assert float(prev1) == pytest.approx(-0.02 * 0.95 / 0.05, rel=1e-3)
+    back = prev1
+    for _ in range(100):
+        back = smooth_log_scale(back, jnp.asarray(jnp.nan), jnp.asarray(False), 0.3, 0.02, leak=0.05)
+    assert abs(float(back)) < 0.01 * abs(float(prev1))
+    # leak 0 is exactly the undecayed update
+    a = smooth_log_scale(jnp.asarray(0.1), jnp.asarray(0.5), jnp.asarray(True), 0.3, 0.02)
+    b = smooth_log_scale(jnp.asarray(0.1), jnp.asarray(0.5), jnp.asarray(True), 0.3, 0.02, leak=0.0)
+    assert float(a) == float(b)
+
+
 def test_measure_log_scale():
     d_map = np.full((20, 20), 3.0, np.float32)
     m, n = measure_log_scale(_out(d_map, np.ones((20, 20), np.float32)), jnp.full((20, 20), 2.0), jnp.ones((20, 20), bool))

@@ -26,6 +26,8 @@ align_unanchored: map
 align_gain: 1.0
 # ... by at most this much per frame in log scale (0 = unbounded).
 align_max_step: 0.0
+# ... and then decays by this fraction per frame towards the network's own scale (0 = no decay).
+align_leak: 0.0
 # Per-pixel confidence of the depth prior weighting the geometric term: 'none', or 'map': agreement with the map's expected depth at the predicted pose where the map is opaque, w = 1 / (1 + (|D_map - D| / (prior_conf_tau D_map))^2).
 prior_conf: none
 # Relative depth disagreement at which a prior pixel's confidence is 0.5.

@@ -32,6 +32,7 @@ DOCS: dict[str, str] = {
     "align_gain": "The frame's log scale moves this fraction of the way from the running scale to its "
     "measurement (1 = each frame on its own, the measurement alone; smaller damps a runaway).",
     "align_max_step": "... by at most this much per frame in log scale (0 = unbounded).",
+    "align_leak": "... and then decays by this fraction per frame towards the network's own scale (0 = no decay).",
     "prior_conf": "Per-pixel confidence of the depth prior weighting the geometric term: 'none', or 'map': "
     "agreement with the map's expected depth at the predicted pose where the map is opaque, "
     "w = 1 / (1 + (|D_map - D| / (prior_conf_tau D_map))^2).",
@@ -208,6 +209,7 @@ class SlamConfig:
     align_unanchored: str = "map"
     align_gain: float = 1.0
     align_max_step: float = 0.0
+    align_leak: float = 0.0
     prior_conf: str = "none"
     prior_conf_tau: float = 0.1
     lambda_adapt: bool = False
@@ -322,6 +324,8 @@ class SlamConfig:
             raise ValueError("lambda_adapt needs prior_conf 'map' (the reliability is the mean confidence)")
         if not 0 < self.align_gain <= 1 or self.align_max_step < 0 or self.align_anchor_kfs < 0:
             raise ValueError("align_gain must be in (0, 1], align_max_step and align_anchor_kfs >= 0")
+        if not 0 <= self.align_leak < 1:
+            raise ValueError(f"align_leak must be in [0, 1), got {self.align_leak!r}")
         if not (self.geo_kernel_scale > 0 and self.prior_conf_tau > 0 and self.kf_fuse_gate > 0 and self.kf_fuse_weight >= 0):
             raise ValueError("geo_kernel_scale, prior_conf_tau, kf_fuse_gate must be > 0 and kf_fuse_weight >= 0")
         if self.mvs_sources < 2 or self.mvs_hypotheses < 5 or not self.mvs_range > 1 or not self.mvs_sigma > 0 \
@@ -428,6 +432,18 @@ MONOCULAR: dict[str, Any] = {
     # 2.5 cm and 23.7 -> 27.5 dB, fr1_xyz 0.56 -> 0.52 cm and 20.5 -> 23.8 dB; over all 200
     # fr3_teddy frames a failure with it and without it, 19.4 against 17.8 cm)
     "kf_depth_mvs": True,
+    # when the sweep corrects an unreliable prior's keyframe (q < mvs_keep_scale_q), the
+    # Gaussians that keyframe seeded at the old depth follow it, instead of leaving the
+    # mapping to pull them there or to seed a second surface (experiments/results/
+    # prior_study.md, 2026-12-22 third: fr1_xyz FastDepth 0.335 -> 0.320 cm, 25.50 -> 25.61 dB,
+    # 24.8k -> 21.6k Gaussians; fr3_teddy simulated 0.08 1.36 -> 1.33 cm. Reseating a reliable
+    # prior's keyframes too cost 0.1 cm and 0.3 dB there: the sweep's noise moved good seeds)
+    "mvs_reseat": True,
+    # a network's depth is off the map by tens of percent where the map is right (FastDepth:
+    # aligned AbsRel 0.3-0.8), so a 25 % depth test judged the prior, not the pose, and
+    # dropped frames whose colour agreed (fr3_teddy FastDepth with mvs_reseat: 91 of 200 frames
+    # lost at 0.25, none at 1.0); at 1.0 a depth off by more than 2x still fails the frame
+    "agree_depth": 1.0,
     # seed new Gaussians only where the prior disagrees with the map by > 35 % (at 10 % the
     # map grew to 2.5-4x the sensor run's: every frame's shape error looked like new surface;
     # 0.25 -> 0.35 with GN tracking (Huber depth channel): fr3_teddy 200 frames, simulated prior,

@@ -109,9 +109,10 @@ def measure_log_scale(out, depth, valid, alpha_min: float = 0.95, mask=None):
     return jnp.log(jnp.nanmedian(ratio)), m.sum()
 
 
-def smooth_log_scale(prev, meas, ok, gain: float, max_step: float):
+def smooth_log_scale(prev, meas, ok, gain: float, max_step: float, leak: float = 0.0):
     """The running log scale after one measurement: ``prev + gain (meas - prev)``, the step
-    clipped to ``max_step`` (when > 0); ``prev`` where the measurement is not ``ok``.
+    clipped to ``max_step`` (when > 0); ``prev`` where the measurement is not ``ok``; then,
+    with ``leak`` > 0, that times ``1 - leak``.
 
     A per-frame scale fitted to the map and then fused into it is a random walk (each
     keyframe's Gaussians carry the last estimate's error into the next one's reference):
@@ -120,7 +121,13 @@ def smooth_log_scale(prev, meas, ok, gain: float, max_step: float):
     step = gain * (meas - prev)
     if max_step > 0:
         step = jnp.clip(step, -max_step, max_step)
-    return jnp.where(ok, prev + step, prev)
+    new = jnp.where(ok, prev + step, prev)
+    if leak > 0:
+        # the network's own scale (log 0) is the one reference that does not drift: the map's
+        # is a random walk of the measurements, so the running scale decays back towards it
+        # with a time constant of 1 / leak frames
+        new = (1.0 - leak) * new
+    return new
 
 
 def shift_given_scale(out, depth, valid, s, alpha_min: float = 0.95):
@@ -556,7 +563,7 @@ def track_step(state: SlamState, frame: FrameData, cam: Camera, cfg: SlamConfig)
                 n = jnp.where(use_a, n, 0)
             meas, n = jnp.where(use_a, meas_a, meas), jnp.where(use_a, n_a, n)
         ok = (n >= 100) & jnp.isfinite(meas)
-        log_s = smooth_log_scale(state.depth_log_scale, meas, ok, cfg.align_gain, cfg.align_max_step)
+        log_s = smooth_log_scale(state.depth_log_scale, meas, ok, cfg.align_gain, cfg.align_max_step, cfg.align_leak)
         s = jnp.exp(log_s)
         if cfg.align_depth == "scale_shift":
             sh = shift_given_scale(out0, depth, frame.depth_valid, s)
