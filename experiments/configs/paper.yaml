@@ -10,6 +10,8 @@ iqr_k: 1.5
 iqr_mode: local
 # Patch size in pixels for the local IQR filter.
 iqr_patch: 32
+# Invalidate depth pixels whose log-depth difference to a 4-neighbour exceeds this per pixel at 640 px width (scaled with the image): the ramps a network or an interpolation predicts across silhouettes and sensor shadows (udgs_jax/depth/edges.py). 0 = off.
+depth_edge_mask: 0.0
 # Depth values below this (metres) are invalid.
 min_depth: 0.1
 # Depth values above this (metres) are invalid.

@@ -20,6 +20,7 @@ DOCS: dict[str, str] = {
     "iqr_k": "IQR fence multiplier k: keep depth within [Q1 - k IQR, Q3 + k IQR].",
     "iqr_mode": "'local' (per-patch quartiles) or 'global' (whole image) IQR statistics.",
     "iqr_patch": "Patch size in pixels for the local IQR filter.",
+    "depth_edge_mask": "Invalidate depth pixels whose log-depth difference to a 4-neighbour exceeds this per pixel at 640 px width (scaled with the image): the ramps a network or an interpolation predicts across silhouettes and sensor shadows (udgs_jax/depth/edges.py). 0 = off.",
     "min_depth": "Depth values below this (metres) are invalid.",
     "max_depth": "Depth values above this (metres) are invalid.",
     "align_depth": "Align each depth prediction to the map before use (beyond the paper): "
@@ -201,6 +202,7 @@ class SlamConfig:
     iqr_k: float = 1.5
     iqr_mode: str = "local"
     iqr_patch: int = 32
+    depth_edge_mask: float = 0.0
     min_depth: float = 0.1
     max_depth: float = 10.0
     align_depth: str = "none"
@@ -333,6 +335,8 @@ class SlamConfig:
             raise ValueError("mvs_sources must be >= 2, mvs_hypotheses >= 5, mvs_range > 1, mvs_sigma > 0, mvs_reduce >= 1")
         if self.align_unanchored not in ("map", "hold"):
             raise ValueError(f"align_unanchored must be map or hold, got {self.align_unanchored!r}")
+        if not self.depth_edge_mask >= 0:
+            raise ValueError(f"depth_edge_mask must be >= 0 (0 = off), got {self.depth_edge_mask}")
         if self.iqr_mode not in ("local", "global"):
             raise ValueError(f"iqr_mode must be local or global, got {self.iqr_mode!r}")
         if self.init_pose not in ("identity", "gt"):

@@ -40,7 +40,7 @@ def check_frame(frame: Frame, cam: Camera) -> None:
 
 
 def prepare_frame(frame: Frame, depth: Optional[np.ndarray], cfg: SlamConfig, allow_missing: bool = False) -> FrameData:
-    """Checks the depth (clear errors naming the frame), applies range and IQR filter.
+    """Checks the depth (clear errors naming the frame), applies range, edge mask and IQR filter.
 
     With ``allow_missing`` (every frame but the first), a frame without depth (``None``, as
     when no sensor depth lies within the association tolerance) or with almost no valid
@@ -69,6 +69,11 @@ def prepare_frame(frame: Frame, depth: Optional[np.ndarray], cfg: SlamConfig, al
             f"[{cfg.min_depth}, {cfg.max_depth}] m (empty depth?)"
         )
     dv = jnp.asarray(valid)
+    if cfg.depth_edge_mask > 0:
+        from udgs_jax.depth.edges import discontinuity_mask
+
+        # before the IQR filter: its quartiles are then those of the surfaces, not the ramps
+        dv = dv & ~discontinuity_mask(jnp.asarray(depth), dv, cfg.depth_edge_mask)
     if cfg.depth_filter:
         from udgs_jax.depth.iqr import iqr_filter
 
