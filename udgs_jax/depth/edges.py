@@ -20,12 +20,14 @@ and a ramp's per-pixel slope halve when the image doubles, so the threshold is g
 """
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 
 #: Image width at which the threshold is stated (TUM's native width).
 REF_WIDTH = 640.0
 
 
+@jax.jit
 def log_depth_slope(depth: jnp.ndarray, valid: jnp.ndarray) -> jnp.ndarray:
     """Per pixel, the largest ``|log d_p - log d_q|`` over its valid 4-neighbours ``q``.
 
@@ -61,4 +63,10 @@ def discontinuity_mask(depth: jnp.ndarray, valid: jnp.ndarray, threshold: float)
     if not threshold > 0:
         raise ValueError(f"discontinuity threshold must be > 0, got {threshold}")
     per_px = threshold * REF_WIDTH / depth.shape[1]
+    return _above(jnp.asarray(depth), jnp.asarray(valid), per_px)
+
+
+@jax.jit
+def _above(depth, valid, per_px):
+    # one compiled call per image size (eager, the dozen small ops cost ~9 ms a frame)
     return valid & (log_depth_slope(depth, valid) > per_px)
