@@ -448,6 +448,19 @@ MONOCULAR: dict[str, Any] = {
     # dropped frames whose colour agreed (fr3_teddy FastDepth with mvs_reseat: 91 of 200 frames
     # lost at 0.25, none at 1.0); at 1.0 a depth off by more than 2x still fails the frame
     "agree_depth": 1.0,
+    # a prediction has a value everywhere: across silhouettes and what the sensor cannot see
+    # (Kinect shadows) it ramps from the near surface to the far one, inside the IQR filter's
+    # fences, and those ramps seeded floaters. Masking pixels whose log depth changes by more
+    # than 0.03 per pixel at 640 px (experiments/results/prior_study.md, 2026-12-23), fr3_teddy
+    # 200 frames: simulated prior with only the holes filled 1.11 -> 0.65 cm and 72.8k -> 52.2k
+    # Gaussians (sensor run 0.57 cm, 60.8k); simulated 0.08 prior 1.33 -> 0.86 cm, 81.5k ->
+    # 48.6k; FastDepth 31.0 -> 20.7 cm (still a failure), 114k -> 95.5k; fr1_xyz FastDepth
+    # 0.320 -> 0.285 cm (-0.8 dB: one view whose bottom rows no keyframe covered), simulated
+    # 0.08 0.316 -> 0.361 cm. 0.02 was better on the filled-only prior (0.58 cm), worse on the
+    # 0.08 one (1.09 cm), and takes 3x as many of FastDepth's pixels. Not in the sensor default:
+    # a sensor's silhouettes are steps, and the two sequences disagreed (0.02: fr3_teddy 0.574
+    # -> 0.508 cm, fr1_xyz 0.296 -> 0.307 cm)
+    "depth_edge_mask": 0.03,
     # seed new Gaussians only where the prior disagrees with the map by > 35 % (at 10 % the
     # map grew to 2.5-4x the sensor run's: every frame's shape error looked like new surface;
     # 0.25 -> 0.35 with GN tracking (Huber depth channel): fr3_teddy 200 frames, simulated prior,
