@@ -10,7 +10,7 @@ from udgs_jax.depth.edges import discontinuity_mask, log_depth_slope
 from udgs_jax.geometry import Camera
 
 
-def _plane(h, w, tilt=0.8):
+def _plane(h, w, tilt):
     """A plane tilted ``tilt`` rad about the vertical axis at 2 m, seen by a pinhole with
     TUM's field of view (f = 0.82 w): depth along the optical axis, float32 [h, w]."""
     f = 0.82 * w
@@ -29,7 +29,7 @@ def _bear(h, w, ramp_px):
     d[r0:r1, c0:c1] = 1.0
     ramp = np.zeros((h, w), bool)
     t = (np.arange(1, ramp_px + 1) / (ramp_px + 1)).astype(np.float32)
-    d[r0:r1, c1:c1 + ramp_px] = np.exp(np.log(1.0) + t * (np.log(2.5) - np.log(1.0)))
+    d[r0:r1, c1:c1 + ramp_px] = 2.5 ** t  # even steps in log depth from 1 to 2.5 m
     ramp[r0:r1, c1:c1 + ramp_px] = True
     return d, ramp
 

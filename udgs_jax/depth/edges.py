@@ -9,14 +9,14 @@ their neighbourhood, so the IQR filter (``udgs_jax.depth.iqr``, Sec. 4.1) keeps 
 projected, they become a sheet of floaters joining the object to its background, and the
 tracker is pulled by a depth no surface has.
 
-What tells a ramp from a surface is its slope in log depth: a surface tilted away from
-the camera changes ``log d`` by about 0.005-0.02 per pixel at 640 px width (the median on
-TUM fr3_teddy's sensor depth is 0.003 at 640 px; a floor seen at 10 degrees below the
-horizon, 0.011), a silhouette ramp by ``log(d_far / d_near) / n`` over its ``n`` pixels,
-0.7 / 10 = 0.07 for a bear 1 m in front of a wall 2 m away. This module marks the pixels
-whose largest log-depth difference to a 4-neighbour exceeds a threshold. Both a surface's
-and a ramp's per-pixel slope halve when the image doubles, so the threshold is given at
-:data:`REF_WIDTH` and scaled by ``REF_WIDTH / W``.
+What tells a ramp from a surface is its slope in log depth. A surface changes ``log d`` by
+little per pixel: on TUM fr3_teddy's sensor depth (frames 0, 50, 100, 150) the median is
+0.003-0.004 and the 90th percentile 0.01 per pixel at 640 px width; a floor seen 10 degrees
+below the horizon gives ``cot(10 deg) / f`` = 0.011. A silhouette ramp changes it by
+``log(d_far / d_near) / n`` over its ``n`` pixels: 0.7 / 10 = 0.07 for a bear 1 m in front
+of a wall 2 m away. This module marks the pixels whose largest log-depth difference to a
+4-neighbour exceeds a threshold. Both a surface's and a ramp's per-pixel slope halve when
+the image doubles, so the threshold is given at :data:`REF_WIDTH` and scaled by ``REF_WIDTH / W``.
 """
 from __future__ import annotations
 
@@ -68,5 +68,6 @@ def discontinuity_mask(depth: jnp.ndarray, valid: jnp.ndarray, threshold: float)
 
 @jax.jit
 def _above(depth, valid, per_px):
-    # one compiled call per image size (eager, the dozen small ops cost ~9 ms a frame)
+    # one compiled call per image size: 3.0 ms a 320x240 frame against 8.8 ms eager (medians
+    # of 5 x 50 calls, 2-core AMD machine, nothing else running)
     return valid & (log_depth_slope(depth, valid) > per_px)

@@ -69,15 +69,16 @@ def prepare_frame(frame: Frame, depth: Optional[np.ndarray], cfg: SlamConfig, al
             f"[{cfg.min_depth}, {cfg.max_depth}] m (empty depth?)"
         )
     dv = jnp.asarray(valid)
+    d = jnp.asarray(depth)
     if cfg.depth_edge_mask > 0:
         from udgs_jax.depth.edges import discontinuity_mask
 
         # before the IQR filter: its quartiles are then those of the surfaces, not the ramps
-        dv = dv & ~discontinuity_mask(jnp.asarray(depth), dv, cfg.depth_edge_mask)
+        dv = dv & ~discontinuity_mask(d, dv, cfg.depth_edge_mask)
     if cfg.depth_filter:
         from udgs_jax.depth.iqr import iqr_filter
 
-        dv = iqr_filter(jnp.asarray(depth), dv, cfg.iqr_k, mode=cfg.iqr_mode, patch=cfg.iqr_patch)
+        dv = iqr_filter(d, dv, cfg.iqr_k, mode=cfg.iqr_mode, patch=cfg.iqr_patch)
     return FrameData(
         rgb=jnp.asarray(frame.rgb, jnp.float32) / 255.0,
         depth=jnp.asarray(np.where(valid, depth, 0.0)),
