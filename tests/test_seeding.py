@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -131,6 +132,32 @@ def test_insertion_mask():
     rv = np.ones((4, 4), bool)
     rv[3, 3] = False
     assert not insertion_mask(d, valid, alpha, dr * alpha, 0.5, 0.1, rv)[3, 3]
+
+
+def test_insertion_mask_color_gate():
+    """With ``color_err`` a depth disagreement seeds only where the render's colour is off as
+    well (after the frame's exposure gain); holes in the map seed either way."""
+    h, w = 24, 32
+    rng = np.random.default_rng(0)
+    obs = rng.uniform(0.2, 0.8, (h, w, 3)).astype(np.float32)
+    ren = obs / 1.3  # a darker exposure, otherwise the same image: the gain absorbs it
+    ren[2:10, 2:10] = 0.5 * ren[2:10, 2:10] + 0.25  # wrong texture here
+    d = np.full((h, w), 2.0, np.float32)
+    dr = d.copy()
+    dr[:, :16] = 3.0  # the prior disagrees over the left half
+    alpha = np.ones((h, w), np.float32)
+    alpha[20:, 28:] = 0.1  # a hole in the map, colour right
+    valid = np.ones((h, w), bool)
+    plain = insertion_mask(d, valid, alpha, dr * alpha, 0.5, 0.1)
+    assert plain[:, :16].all() and plain[20:, 28:].all()
+    gated = insertion_mask(d, valid, alpha, dr * alpha, 0.5, 0.1, color_obs=obs, color_render=ren,
+                           color_err=0.05)
+    assert gated[4:8, 4:8].all()  # disagreement and wrong colour
+    assert not gated[12:, 2:14].any()  # disagreement, colour right up to the exposure
+    assert gated[20:, 28:].all()  # the hole
+    assert not gated[:18, 16:26].any()  # agreement
+    with pytest.raises(ValueError, match="color_obs"):
+        insertion_mask(d, valid, alpha, dr * alpha, 0.5, 0.1, color_err=0.05)
 
 
 def test_depth_edges_split_below_cell_min():

@@ -219,7 +219,8 @@ def seed_gaussians(
 def insertion_mask(
     depth_obs: np.ndarray, valid: np.ndarray, alpha: np.ndarray, depth_render: np.ndarray,
     alpha_thresh: float = 0.5, depth_err: float = 0.1, rgb_valid: Optional[np.ndarray] = None,
-    behind: bool = True,
+    behind: bool = True, color_obs: Optional[np.ndarray] = None, color_render: Optional[np.ndarray] = None,
+    color_err: float = 0.0,
 ) -> np.ndarray:
     """bool [H, W]: where the map does not explain the frame.
 
@@ -227,12 +228,42 @@ def insertion_mask(
     depth are seeded too), or, where the depth is valid, an expected depth ``D_hat /
     alpha`` off by more than ``depth_err`` (relative). With ``behind=False`` only an
     observation in front of the map counts: a point seeded behind the map's surface is
-    hidden from the very view that seeds it."""
+    hidden from the view that seeds it.
+
+    With ``color_err > 0`` (``color_obs``, ``color_render``: float [H, W, 3] in [0, 1]) a
+    depth disagreement counts only where the map's colour is off too: the mean absolute
+    colour residual over the channels, after a per-channel gain fitted over the opaque
+    pixels (the frame's exposure) and a 5x5 box average (a wrong surface shows where its
+    texture lands, the average carries that to the flat pixels beside it), above
+    ``color_err``. A prediction off a map whose render already matches the frame is more
+    likely the prediction's error than new surface."""
     alpha = np.asarray(alpha, np.float32)
     d_hat = np.asarray(depth_render, np.float32) / np.maximum(alpha, 1e-6)
     d = np.asarray(depth_obs, np.float32)
     valid = np.asarray(valid, bool)
     off = (d_hat - d) if not behind else np.abs(d_hat - d)
     err = valid & (off > depth_err * np.maximum(d, 1e-6))
+    if color_err > 0:
+        if color_obs is None or color_render is None:
+            raise ValueError("insertion_mask: color_err > 0 needs color_obs and color_render")
+        err &= color_residual(color_obs, color_render, alpha >= alpha_thresh) > color_err
     usable = np.ones_like(valid) if rgb_valid is None else np.asarray(rgb_valid, bool)
     return usable & ((alpha < alpha_thresh) | err)
+
+
+def color_residual(color_obs: np.ndarray, color_render: np.ndarray, fit: np.ndarray) -> np.ndarray:
+    """float32 [H, W]: 5x5 box average of the mean absolute colour residual over the channels
+    between ``color_obs`` and ``color_render`` (float [H, W, 3]) after a least-squares gain per
+    channel fitted on the pixels ``fit`` (bool [H, W]; gain 1 where none)."""
+    import cv2
+
+    obs = np.asarray(color_obs, np.float32)
+    ren = np.asarray(color_render, np.float32)
+    fit = np.asarray(fit, bool)
+    if fit.any():
+        o, r = obs[fit], ren[fit]
+        gain = (o * r).sum(0) / np.maximum((r * r).sum(0), 1e-6)
+    else:
+        gain = np.ones(3, np.float32)
+    res = np.abs(obs - ren * gain.astype(np.float32)).mean(-1)
+    return cv2.blur(res, (5, 5), borderType=cv2.BORDER_REPLICATE)

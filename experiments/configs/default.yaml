@@ -198,6 +198,10 @@ insert_alpha: 0.5
 insert_depth_err: 0.1
 # Count a depth observation behind the map's surface (D_obs > D/alpha) as unexplained too; false: only one in front of it (a point seeded behind the surface is hidden from the view that seeds it).
 insert_behind: true
+# A depth disagreement (insert_depth_err) counts only where the map's render is also off in colour by more than this (mean absolute residual over the channels after an exposure gain, 5x5 box average; udgs_jax.seeding.insertion_mask), at keyframes where the prior is unreliable (q < mvs_keep_scale_q, as for mvs_reseat); 0 = off. Holes in the map (insert_alpha) are seeded either way.
+insert_color_err: 0.0
+# Apply insert_color_err at every keyframe, whatever the prior's reliability.
+insert_color_all: false
 # Densify (3DGS clone/split, udgs_jax/densify.py) at each keyframe the Gaussians whose average view-space gradient since the previous keyframe exceeds this (3DGS 2e-4; 0 = off).
 densify_grad: 0.0
 # A densified Gaussian projecting to at most this many pixels (std. dev.) in the new keyframe is cloned, a larger one split in two.

@@ -174,6 +174,11 @@ DOCS: dict[str, str] = {
     "(far walls beyond the sensor's range, shadows beside silhouettes).",
     "insert_alpha": "Insert where rendered opacity is below this ...",
     "insert_depth_err": "... or where |D/alpha - D_obs| exceeds this fraction of D_obs.",
+    "insert_color_err": "A depth disagreement (insert_depth_err) counts only where the map's render is also off "
+    "in colour by more than this (mean absolute residual over the channels after an exposure gain, 5x5 box "
+    "average; udgs_jax.seeding.insertion_mask), at keyframes where the prior is unreliable (q < mvs_keep_scale_q, "
+    "as for mvs_reseat); 0 = off. Holes in the map (insert_alpha) are seeded either way.",
+    "insert_color_all": "Apply insert_color_err at every keyframe, whatever the prior's reliability.",
     "insert_behind": "Count a depth observation behind the map's surface (D_obs > D/alpha) as unexplained too; "
     "false: only one in front of it (a point seeded behind the surface is hidden from the view that seeds it).",
     "densify_grad": "Densify (3DGS clone/split, udgs_jax/densify.py) at each keyframe the Gaussians whose "
@@ -300,6 +305,8 @@ class SlamConfig:
     insert_alpha: float = 0.5
     insert_depth_err: float = 0.1
     insert_behind: bool = True
+    insert_color_err: float = 0.0
+    insert_color_all: bool = False
     densify_grad: float = 0.0
     densify_split_px: float = 2.0
     densify_max_new: int = 0

@@ -256,7 +256,7 @@ def _next_frame(ss: Session, frame: Frame, fd: FrameData, times: dict, t0: float
         # the prior's reliability in this frame picks whose scale the sweep keeps, for this
         # keyframe's sweep and for the resweep of the keyframe two before it
         keep = keeps_scale(info.reliability, cfg)
-        alpha, depth_render = info.alpha, info.depth_render
+        alpha, depth_render, color_render = info.alpha, info.depth_render, info.color_render
         if cfg.kf_depth_mvs:
             kf_depth, mvs = multiview_depth(state, host.n_keyframes, fd, kf_depth, pose_cw, cam, cfg, keep)
             info_d.update(mvs, mvs_keep_scale=keep)
@@ -269,10 +269,11 @@ def _next_frame(ss: Session, frame: Frame, fd: FrameData, times: dict, t0: float
                 if mvs.get("resweep_reseated"):
                     tw = None if cfg.map_readout == 0 else cfg.map_readout * se3_log_jit(state.velocity)
                     out = render_view(state.gmap, jnp.asarray(pose_cw, jnp.float32), cam, rs_twist=tw)
-                    alpha, depth_render = out.alpha, out.depth
+                    alpha, depth_render, color_render = out.alpha, out.depth, out.color
         need = insertion_mask(np.asarray(kf_depth), np.asarray(fd.depth_valid), alpha, depth_render,
                               cfg.insert_alpha, cfg.insert_depth_err, np.asarray(fd.rgb_valid),
-                              cfg.insert_behind)
+                              cfg.insert_behind, np.asarray(fd.rgb), np.asarray(color_render),
+                              cfg.insert_color_err if (cfg.insert_color_all or not keep) else 0.0)
         state, host, edits = add_keyframe(state, host, fd, kf_depth, i, pose_cw, info.visible, need, cam, cfg)
         if cfg.kf_depth_mvs and not cfg.mvs_reseat:
             state, mvs = resweep_keyframe(state, host.n_keyframes, cam, cfg, keep)
