@@ -474,6 +474,16 @@ MONOCULAR: dict[str, Any] = {
     # 2.11 -> 1.96 cm and 102k -> 86k Gaussians; fr1_xyz FastDepth 0.344 -> 0.336 cm,
     # 29.7k -> 24.6k, -0.3 dB; experiments/results/multiview.md, last section)
     "insert_depth_err": 0.35,
+    # ... and, at a keyframe whose prior is unreliable (q < mvs_keep_scale_q), only where the
+    # map's colour is off too (mean |residual| > 0.05 after an exposure gain): a prediction
+    # off a map that already renders the frame is more likely the prediction's error than new
+    # surface (experiments/results/prior_study.md, 2026-12-23 second): fr3_teddy 200 frames,
+    # FastDepth 20.7 -> 14.4 cm, 95.5k -> 74.3k Gaussians, 19.60 -> 21.31 dB; simulated 0.3
+    # prior 2.63 -> 2.73 cm, 94.6k -> 63.9k; fr1_xyz FastDepth 0.285 -> 0.283 cm, 20.3k ->
+    # 18.2k; simulated 0.3 0.687 -> 0.694 cm, 24.8k -> 19.2k. At every keyframe
+    # (insert_color_all) the reliable simulated 0.08 prior lost 0.86 -> 1.10 cm on fr3_teddy;
+    # gated, it is unchanged. 0.10 cost fr1_xyz FastDepth 0.06 cm
+    "insert_color_err": 0.05,
     # colour carries more of Eq. 10 (measured on fr3_teddy 60 frames: 5.53 -> 4.02 cm)
     "lambda_color": 0.8,
     # Gauss-Newton tracking (with the camera's rolling shutter, as for sensor depth, and
