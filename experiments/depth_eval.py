@@ -57,10 +57,13 @@ def frame_metrics(pred: np.ndarray, gt: np.ndarray, mask: np.ndarray) -> dict:
     }
 
 
-def evaluate(seq, source, filters: dict[str, dict], progress: bool = False) -> dict:
+def evaluate(seq, source, filters: dict[str, dict], progress: bool = False, per_frame: bool = False) -> dict:
     """Per-sequence means. ``filters`` maps a label to iqr_filter kwargs; label "" is the
-    main one (keys ``absrel_filtered``, ``retained``), others get ``absrel_filtered@label``."""
+    main one (keys ``absrel_filtered``, ``retained``), others get ``absrel_filtered@label``.
+    ``per_frame``: also each frame's metrics under ``"per_frame"`` (with its ``index`` in the
+    strided sequence and ``timestamp``), e.g. to see how a network's scale moves."""
     rows: list[dict] = []
+    index: list[tuple[int, float]] = []
     t_pred = 0.0
     for i in range(len(seq)):
         if not seq.has_depth(i):
@@ -75,6 +78,7 @@ def evaluate(seq, source, filters: dict[str, dict], progress: bool = False) -> d
         if both.sum() < 100:
             continue
         row = frame_metrics(pred.depth, f.depth, both)
+        index.append((f.index, f.timestamp))
         for label, kw in filters.items():
             keep = np.asarray(iqr_filter(pred.depth, pred_ok, **kw))
             kept = keep & gt_ok
@@ -93,6 +97,8 @@ def evaluate(seq, source, filters: dict[str, dict], progress: bool = False) -> d
     out["scale_spread"] = float(np.nanstd(np.log([r["scale"] for r in rows])))
     out["frames"] = len(rows)
     out["predict_s_per_frame"] = t_pred / len(rows)
+    if per_frame:
+        out["per_frame"] = [{"index": i, "timestamp": t, **r} for (i, t), r in zip(index, rows)]
     return out
 
 
@@ -111,6 +117,7 @@ def parse_args(argv=None):
     ap.add_argument("--cache", default=None, help=f"prediction cache folder (default {default_cache_dir()}); 'none' disables")
     ap.add_argument("--threads", type=int, default=None, help="onnxruntime intra-op threads")
     ap.add_argument("--json", default=None, help="write the results as JSON here")
+    ap.add_argument("--per-frame", action="store_true", help="the JSON also lists each frame's metrics")
     ap.add_argument("--markdown", default=None, help="write a markdown table here")
     return ap.parse_args(argv)
 
@@ -161,7 +168,7 @@ def main(argv=None) -> int:
         except ValueError as e:  # a bad --depth text (unknown source, sim: key or value)
             print(f"error: --depth {args.depth}: {e}", file=sys.stderr)
             return 2
-        res = evaluate(seq, src, filters, progress=sys.stderr.isatty())
+        res = evaluate(seq, src, filters, progress=sys.stderr.isatty(), per_frame=args.per_frame)
         res["source"] = src.name
         res["simulated"] = bool(getattr(src, "simulated", False))
         results[seq.name] = res

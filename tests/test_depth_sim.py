@@ -164,6 +164,17 @@ def test_absrel_calibration_on_tum(xyz_frames, absrel, seed):
     assert abs(res["absrel"] / absrel - 1) < 0.2, res
 
 
+def test_per_frame_metrics(xyz_frames):
+    """depth_eval's per-frame rows are the frames the means are taken over."""
+    res = evaluate(xyz_frames, make_depth_source("sim:absrel=0.15,seed=1"), {}, per_frame=True)
+    rows = res["per_frame"]
+    assert [r["index"] for r in rows] == [f.index for f in xyz_frames.frames]
+    assert [r["timestamp"] for r in rows] == [f.timestamp for f in xyz_frames.frames]
+    assert np.isclose(np.mean([r["absrel"] for r in rows]), res["absrel"])
+    assert np.isclose(np.std(np.log([r["scale"] for r in rows])), res["scale_spread"])
+    assert "per_frame" not in evaluate(xyz_frames, make_depth_source("sim:absrel=0.15,seed=1"), {})
+
+
 def test_spec_parsing_errors():
     with pytest.raises(ValueError, match=r"unknown key 'sclae'.*known keys: absrel, preset, seed"):
         parse_sim_spec("sclae=0.1")
