@@ -270,6 +270,8 @@ def _next_frame(ss: Session, frame: Frame, fd: FrameData, times: dict, t0: float
                     tw = None if cfg.map_readout == 0 else cfg.map_readout * se3_log_jit(state.velocity)
                     out = render_view(state.gmap, jnp.asarray(pose_cw, jnp.float32), cam, rs_twist=tw)
                     alpha, depth_render, color_render = out.alpha, out.depth, out.color
+        # a reliable prior's disagreement with the map is new surface; an unreliable one's
+        # counts only where the map's colour is off too (insert_color_err)
         need = insertion_mask(np.asarray(kf_depth), np.asarray(fd.depth_valid), alpha, depth_render,
                               cfg.insert_alpha, cfg.insert_depth_err, np.asarray(fd.rgb_valid),
                               cfg.insert_behind, np.asarray(fd.rgb), np.asarray(color_render),
