@@ -272,10 +272,11 @@ def _next_frame(ss: Session, frame: Frame, fd: FrameData, times: dict, t0: float
                     alpha, depth_render, color_render = out.alpha, out.depth, out.color
         # a reliable prior's disagreement with the map is new surface; an unreliable one's
         # counts only where the map's colour is off too (insert_color_err)
+        color_err = cfg.insert_color_err if (cfg.insert_color_all or not keep) else 0.0
+        colors = (np.asarray(fd.rgb), np.asarray(color_render)) if color_err > 0 else (None, None)
         need = insertion_mask(np.asarray(kf_depth), np.asarray(fd.depth_valid), alpha, depth_render,
                               cfg.insert_alpha, cfg.insert_depth_err, np.asarray(fd.rgb_valid),
-                              cfg.insert_behind, np.asarray(fd.rgb), np.asarray(color_render),
-                              cfg.insert_color_err if (cfg.insert_color_all or not keep) else 0.0)
+                              cfg.insert_behind, *colors, color_err)
         state, host, edits = add_keyframe(state, host, fd, kf_depth, i, pose_cw, info.visible, need, cam, cfg)
         if cfg.kf_depth_mvs and not cfg.mvs_reseat:
             state, mvs = resweep_keyframe(state, host.n_keyframes, cam, cfg, keep)
