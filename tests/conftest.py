@@ -8,9 +8,23 @@ REPO = Path(__file__).resolve().parents[1]
 
 def pytest_configure(config):
     config.addinivalue_line("markers", "slow: long-running test (deselect with -m 'not slow')")
-    # CLI runs started by tests (experiments.tum in a subprocess) compile from scratch and
-    # leave the user's compilation cache alone; tests/test_compile_cache.py turns it on itself
-    os.environ.setdefault("UDGS_JAX_COMPILE_CACHE", "off")
+    # One persistent compilation cache for the session, in a fresh temporary folder: the
+    # tests' SLAM runs differ mostly in host-side settings and compile the same XLA
+    # programs, which then compile once per session instead of once per test (in this
+    # process and in the CLI runs the tests start, which inherit the variable). The user's
+    # own cache is left alone; UDGS_JAX_COMPILE_CACHE set beforehand (e.g. 'off') wins.
+    # tests/test_compile_cache.py sets its own in fresh interpreters.
+    if "UDGS_JAX_COMPILE_CACHE" not in os.environ:
+        import atexit
+        import shutil
+        import tempfile
+
+        d = tempfile.mkdtemp(prefix="udgs_test_jax_cache_")
+        atexit.register(shutil.rmtree, d, True)
+        os.environ["UDGS_JAX_COMPILE_CACHE"] = d
+    from udgs_jax.compile_cache import enable
+
+    enable()
 
 
 @pytest.fixture(scope="session")

@@ -91,7 +91,10 @@ grid:
   configs: [{{name: tiny}}]
   seeds: [0, 1]
 """)
-    rc = main([str(g), "--num-cpus", "2"])
+    # one CPU for Ray: the two runs as tasks one after the other, so that the second loads the
+    # first's programs from the session's compilation cache (tests/conftest.py) instead of
+    # compiling them beside it (3 min against 1 under pytest -n 2)
+    rc = main([str(g), "--num-cpus", "1"])
     assert rc == 0
     res = json.loads((tmp_path / "grid.json").read_text())
     assert res["executor"] == "Ray (local)" and [r["status"] for r in res["rows"]] == ["ok", "ok"]
