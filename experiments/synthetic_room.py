@@ -2,7 +2,7 @@
 
     python -m experiments.synthetic_room OUT_DIR [--frames 100] [--seed 0]
         [--motion-blur F] [--rolling-shutter R] [--view-dependence K] [--exposure-drift A]
-        [--kinect-depth] [--depth-rolling-shutter] [--name NAME]
+        [--kinect-depth] [--depth-rolling-shutter] [--vignetting V] [--depth-distortion P] [--name NAME]
     python -m experiments.tum --seq OUT_DIR/rgbd_dataset_freiburg3_synthroom --max-frames 100
 
 A room of Gaussians (a closed box: textured back wall 3 m away, side walls, floor, a box, and a 'bear': an ellipsoid
@@ -35,7 +35,11 @@ harmonics cannot hold); ``--exposure-drift A`` scales each frame's colour by a s
 ``1 + A sin(2 pi t / 4 s)`` (auto exposure). ``--kinect-depth`` turns the exact depth into
 a structured-light sensor's: disparity ``d = b f / z`` (``b f`` = 0.075 m x 580 px) with
 Gaussian noise of 0.06 px and quantised to 1/8 px (Khoshelham & Elberink 2012: about 1.5 mm
-at 1 m, 5 cm at 6 m), seeded per frame.
+at 1 m, 5 cm at 6 m), seeded per frame. ``--vignetting V`` multiplies the colour by
+``1 - V r^2`` (``r`` the distance from the principal point over the half diagonal): a lens's
+fall-off, fixed in the image where everything else moves with the scene;
+``--depth-distortion P`` multiplies the depth by ``1 + P r^2``, a depth error fixed in the
+image likewise.
 """
 from __future__ import annotations
 
@@ -143,9 +147,18 @@ def view_colors(sc: dict, axes: np.ndarray, T_wc: np.ndarray, k: float) -> np.nd
     return np.clip(sc["colors"] * (1.0 + k * np.sum(to_cam * axes, axis=1, keepdims=True)), 0.0, 1.0).astype(np.float32)
 
 
+def radius2(cam) -> np.ndarray:
+    """float64 [H, W]: each pixel's squared distance from the principal point over the
+    squared distance of pixel (0, 0), about 1 at the corners: the shape of --vignetting and
+    --depth-distortion, errors fixed in the image."""
+    yy, xx = np.mgrid[0:cam.height, 0:cam.width]
+    return ((xx - cam.cx) ** 2 + (yy - cam.cy) ** 2) / (cam.cx ** 2 + cam.cy ** 2)
+
+
 def write(out: Path, frames: int, seed: int = 0, motion_blur: float = 0.0, rolling_shutter: float = 0.0,
           name: str = NAME, view_dependence: float = 0.0, exposure_drift: float = 0.0,
-          kinect_depth: bool = False, depth_rolling_shutter: bool = False) -> Path:
+          kinect_depth: bool = False, depth_rolling_shutter: bool = False, vignetting: float = 0.0,
+          depth_distortion: float = 0.0) -> Path:
     import jax.numpy as jnp
 
     from udgs_jax.data.trajectory import rotmat_to_quat_xyzw_np
@@ -170,6 +183,8 @@ def write(out: Path, frames: int, seed: int = 0, motion_blur: float = 0.0, rolli
     n_blur = 1 if motion_blur <= 0 else 9  # exposure samples
     n_rows = 1 if rolling_shutter <= 0 else 8  # row bands read out one after another
     H = cam.height
+    r2 = radius2(cam)
+    vignette = 1.0 - vignetting * r2  # fixed in the image: the lens's fall-off, 1 - V at the corners
     for k, (t, T_wc) in enumerate(zip(ts, Ts)):
         o = view(T_wc)
         a = np.asarray(o.alpha)
@@ -191,6 +206,10 @@ def write(out: Path, frames: int, seed: int = 0, motion_blur: float = 0.0, rolli
             depth = kinect(depth, np.random.default_rng(seed * 100003 + k))
         if exposure_drift:
             color = color * (1.0 + exposure_drift * np.sin(2 * np.pi * (t - ts[0]) / 4.0))
+        if vignetting:
+            color = color * vignette[..., None]
+        if depth_distortion:
+            depth = depth * (1.0 + depth_distortion * r2)
         rgb = (np.clip(color, 0, 1) * 255).round().astype(np.uint8)
         cv2.imwrite(str(seq / f"rgb/{t:.6f}.png"), rgb[..., ::-1])
         cv2.imwrite(str(seq / f"depth/{t:.6f}.png"), np.round(depth * 5000.0).astype(np.uint16))
@@ -224,12 +243,18 @@ def main(argv=None) -> int:
                    help="structured-light depth: disparity noise and 1/8 px quantisation (else exact)")
     p.add_argument("--depth-rolling-shutter", action="store_true",
                    help="the depth rows read out with the colour's rolling shutter (else at the timestamp's pose)")
+    p.add_argument("--vignetting", type=float, default=0.0, metavar="V",
+                   help="colour times 1 - V r^2, r the distance from the principal point over the half diagonal "
+                   "(a lens's fall-off, fixed in the image; 0 = none)")
+    p.add_argument("--depth-distortion", type=float, default=0.0, metavar="P",
+                   help="depth times 1 + P r^2 (r as for --vignetting): an error fixed in the image, as a "
+                   "structured-light camera's (0 = exact)")
     p.add_argument("--name", default=NAME, help="the sequence folder's name")
     a = p.parse_args(argv)
     if not (0 <= a.motion_blur <= 1 and 0 <= a.rolling_shutter <= 1):
         p.error("--motion-blur and --rolling-shutter must be in [0, 1] frame intervals")
     print(write(Path(a.out), a.frames, a.seed, a.motion_blur, a.rolling_shutter, a.name, a.view_dependence,
-                a.exposure_drift, a.kinect_depth, a.depth_rolling_shutter))
+                a.exposure_drift, a.kinect_depth, a.depth_rolling_shutter, a.vignetting, a.depth_distortion))
     return 0
 
 

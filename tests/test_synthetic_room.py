@@ -61,3 +61,15 @@ def test_kinect_depth_error_grows_as_z_squared():
         assert lo < err < hi, (z, err)
         assert abs(np.mean(d) - z) < 0.1 * err + 1e-4  # zero-mean to first order
     assert (kinect(np.zeros((4, 4)), rng) == 0).all()
+
+
+def test_radius2_is_zero_at_the_principal_point_and_one_at_the_corner():
+    from experiments.synthetic_room import radius2
+    from udgs_jax.data.tum import calibration
+
+    cam = calibration("freiburg3")[0]
+    r2 = radius2(cam)
+    assert r2.shape == (cam.height, cam.width)
+    assert r2[0, 0] == pytest.approx(1.0)
+    assert r2.min() < 1e-2 and np.unravel_index(np.argmin(r2), r2.shape) == (round(cam.cy), round(cam.cx))
+    assert (r2 >= 0).all() and r2.max() < 1.5
