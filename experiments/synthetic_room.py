@@ -36,7 +36,8 @@ harmonics cannot hold); ``--exposure-drift A`` scales each frame's colour by a s
 a structured-light sensor's: disparity ``d = b f / z`` (``b f`` = 0.075 m x 580 px) with
 Gaussian noise of 0.06 px and quantised to 1/8 px (Khoshelham & Elberink 2012: about 1.5 mm
 at 1 m, 5 cm at 6 m), seeded per frame. ``--vignetting V`` multiplies the colour by
-``1 - V r^2`` (``r`` the distance from the principal point over the half diagonal): a lens's
+``1 - V r^2`` (``r`` the distance from the principal point over that of pixel (0, 0), about
+the half diagonal): a lens's
 fall-off, fixed in the image where everything else moves with the scene;
 ``--depth-distortion P`` multiplies the depth by ``1 + P r^2``, a depth error fixed in the
 image likewise.
@@ -244,7 +245,7 @@ def main(argv=None) -> int:
     p.add_argument("--depth-rolling-shutter", action="store_true",
                    help="the depth rows read out with the colour's rolling shutter (else at the timestamp's pose)")
     p.add_argument("--vignetting", type=float, default=0.0, metavar="V",
-                   help="colour times 1 - V r^2, r the distance from the principal point over the half diagonal "
+                   help="colour times 1 - V r^2, r the distance from the principal point over that of pixel (0, 0) "
                    "(a lens's fall-off, fixed in the image; 0 = none)")
     p.add_argument("--depth-distortion", type=float, default=0.0, metavar="P",
                    help="depth times 1 + P r^2 (r as for --vignetting): an error fixed in the image, as a "

@@ -11,8 +11,9 @@ def pytest_configure(config):
     # One persistent compilation cache for the session, in a fresh temporary folder: the
     # tests' SLAM runs differ mostly in host-side settings and compile the same XLA
     # programs, which then compile once per session instead of once per test (in this
-    # process and in the CLI runs the tests start, which inherit the variable). The user's
-    # own cache is left alone; UDGS_JAX_COMPILE_CACHE set beforehand (e.g. 'off') wins.
+    # process and in the CLI runs the tests start, which inherit the variable; pytest-xdist's
+    # workers share it). The default cache (~/.cache/udgs_jax/jax) is left alone; a
+    # UDGS_JAX_COMPILE_CACHE set beforehand is used as it is ('off': no cache).
     # tests/test_compile_cache.py sets its own in fresh interpreters.
     if "UDGS_JAX_COMPILE_CACHE" not in os.environ:
         import atexit
