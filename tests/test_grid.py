@@ -91,9 +91,9 @@ grid:
   configs: [{{name: tiny}}]
   seeds: [0, 1]
 """)
-    # one CPU for Ray: the two runs as tasks one after the other, so that the second loads the
-    # first's programs from the session's compilation cache (tests/conftest.py) instead of
-    # compiling them beside it (3 min against 1 under pytest -n 2)
+    # one CPU for Ray: the two runs as tasks one after the other rather than compiling side by
+    # side beside the other pytest-xdist worker (with two: 180 s under -n 2), and the second
+    # can load the first's programs from the session's compilation cache (tests/conftest.py)
     rc = main([str(g), "--num-cpus", "1"])
     assert rc == 0
     res = json.loads((tmp_path / "grid.json").read_text())
