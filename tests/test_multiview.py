@@ -4,6 +4,7 @@ wrong in shape (a board in front of a wall, the prior putting both at one depth)
 import numpy as np
 import jax.numpy as jnp
 import pytest
+from hypothesis import given, settings, strategies as st
 
 from udgs_jax.depth import multiview as MV
 from udgs_jax.geometry import Camera
@@ -71,10 +72,37 @@ def test_box_sum_matches_window_sums():
     np.testing.assert_allclose(got, want, rtol=1e-5)
 
 
-def test_cost_volume_matches_float64_reference():
+def test_gaussian_blur_is_the_zero_padded_convolution():
+    x = np.random.default_rng(1).random((13, 17)).astype(np.float32)
+    sigma = 1.7
+    r = int(np.ceil(3 * sigma))
+    k = np.exp(-0.5 * (np.arange(-r, r + 1) / sigma) ** 2)
+    k /= k.sum()
+    xp = np.pad(x.astype(np.float64), r)
+    want = np.array([[np.sum(np.outer(k, k) * xp[i:i + 2 * r + 1, j:j + 2 * r + 1]) for j in range(17)]
+                     for i in range(13)])
+    np.testing.assert_allclose(np.asarray(MV.gaussian_blur(jnp.asarray(x), sigma)), want, rtol=1e-5, atol=1e-6)
+
+
+@settings(max_examples=40, deadline=None)
+@given(n=st.integers(1, 5), data=st.data())
+def test_best_mean_is_the_mean_of_the_smallest_finite(n, data):
+    nb = data.draw(st.integers(1, n))
+    vals = data.draw(st.lists(st.sampled_from([0.0, 0.1, 0.5, 0.5, 1.3, 2.0, np.inf]), min_size=n * 6, max_size=n * 6))
+    c = np.asarray(vals, np.float32).reshape(n, 6)
+    got = np.asarray(MV._best_mean(jnp.asarray(c), nb))
+    for j in range(6):
+        fin = np.sort(c[:, j][np.isfinite(c[:, j])])[:nb]
+        want = fin.mean() if fin.size else np.inf
+        assert got[j] == pytest.approx(want, rel=1e-6), (c[:, j], nb)
+
+
+@pytest.mark.parametrize("n_src", [2, 3])
+def test_cost_volume_matches_float64_reference(n_src):
+    # with 3 sources the mean is over the best 2 of them, with 2 over both
     cam = Camera(40.0, 40.0, 11.5, 9.5, 24, 20)
     ref, depth = _render(cam, _pose(0, 0))
-    T_src = [_pose(0.1, 0.0), _pose(-0.05, 0.05)]
+    T_src = [_pose(0.1, 0.0), _pose(-0.05, 0.05), _pose(0.02, -0.09)][:n_src]
     srcs = np.stack([_render(cam, T)[0] for T in T_src])
     T_sr = np.stack([T @ np.linalg.inv(_pose(0, 0)) for T in T_src]).astype(np.float32)
     prior = (depth * 1.3).astype(np.float32)

@@ -49,6 +49,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from udgs_jax.geometry import Camera
+from udgs_jax.slam.blur import window_sum
 from udgs_jax.splatting import components
 
 
@@ -76,13 +77,16 @@ def grey(rgb: jnp.ndarray) -> jnp.ndarray:
 
 def box_sum(x: jnp.ndarray, r: int) -> jnp.ndarray:
     """Sum over the ``(2r+1) x (2r+1)`` window around each pixel of ``x [..., H, W]``, the
-    window clipped at the borders (zero padding). Separable windowed sums: on the CPU 4x
-    faster than running sums (``cumsum``), and without their cancellation in float32."""
-    nd = x.ndim
-    k = 2 * r + 1
-    ones = (1,) * nd
-    y = jax.lax.reduce_window(x, 0.0, jax.lax.add, ones[:-2] + (k, 1), ones, [(0, 0)] * (nd - 2) + [(r, r), (0, 0)])
-    return jax.lax.reduce_window(y, 0.0, jax.lax.add, ones[:-1] + (k,), ones, [(0, 0)] * (nd - 1) + [(r, r)])
+    window clipped at the borders (zero padding)."""
+    return box_sum_channels(x[..., None], r)[..., 0]
+
+
+def box_sum_channels(x: jnp.ndarray, r: int) -> jnp.ndarray:
+    """:func:`box_sum` of each channel of ``x [..., H, W, C]``: the zero-padded image's valid
+    window sums (:func:`udgs_jax.slam.blur.window_sum`, a kernel on the CPU). 320x240, 3
+    sources x 6 maps: 4.6 ms against 14.1 for ``lax.reduce_window``, the same sums."""
+    pad = [(0, 0)] * (x.ndim - 3) + [(r, r), (r, r), (0, 0)]
+    return window_sum(jnp.pad(x, pad), np.ones(2 * r + 1))
 
 
 def bilinear(img: jnp.ndarray, u: jnp.ndarray, v: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
@@ -115,8 +119,8 @@ def _zncc_cost(ref_stats, warped, inside, r: int, eps: float):
     # components.stack, a custom call on the CPU: with jnp.stack, XLA fused the warp (the
     # bilinear gathers) into the window sums, evaluated once per window tap, and one
     # hypothesis cost 8.7 ms instead of 5.5 (320x240, 3 sources).
-    maps = jnp.moveaxis(components.stack([m, m * R, m * R2, warped, warped * warped, warped * R]), -1, 0)
-    n, sr, srr, ss, sss, srs = box_sum(maps, r)
+    maps = box_sum_channels(components.stack([m, m * R, m * R2, warped, warped * warped, warped * R]), r)
+    n, sr, srr, ss, sss, srs = (maps[..., c] for c in range(6))
     nn = jnp.maximum(n, 1.0)
     cov = srs - sr * ss / nn
     vr = srr - sr * sr / nn
@@ -125,11 +129,32 @@ def _zncc_cost(ref_stats, warped, inside, r: int, eps: float):
     return 1.0 - zncc, n
 
 
+def _best_mean(costs: jnp.ndarray, nb: int) -> jnp.ndarray:
+    """``costs [N, ...]`` -> the mean of the ``nb`` smallest finite values per element
+    (+inf where none is finite). N is a few sources: a sorting network of elementwise
+    minima and maxima, which XLA vectorises (an ``argmin`` over the source axis is a
+    variadic reduction that it does not); the sums run from the smallest value up."""
+    v = [costs[i] for i in range(costs.shape[0])]
+    for i in range(len(v)):  # bubble network: v[i] becomes the i-th smallest
+        for j in range(len(v) - 1, i, -1):
+            v[j - 1], v[j] = jnp.minimum(v[j - 1], v[j]), jnp.maximum(v[j - 1], v[j])
+    total = jnp.zeros_like(v[0])
+    count = jnp.zeros_like(v[0])
+    for x in v[:nb]:
+        fin = jnp.isfinite(x)
+        total, count = total + jnp.where(fin, x, 0.0), count + fin
+    return jnp.where(count > 0, total / jnp.maximum(count, 1), jnp.inf)
+
+
 def _volume(ref_rgb, src_rgb, T_src_ref, prior, valid, cam: Camera, n_hyp, s_max, radius, n_best, src_ok, min_window):
-    """The sweep's cost volume: ``agg [K, H, W]`` (the mean over the best ``n_best``
-    sources; inf where none is usable), ``costs [K, N, H, W]`` per source, the factors, their
-    log range, the projection into the sources, the grey reference and the prior (1 where
-    invalid)."""
+    """The sweep's cost volume, one hypothesis after another: ``agg [K, H, W]`` (the mean
+    over the best ``n_best`` sources; inf where none is usable), its minimum and first
+    minimiser ``(cbest, kbest)`` ([H, W] each), each source's own best
+    hypothesis ``k_src [N, H, W]`` and whether it has a finite cost, the factors, their log
+    range, the projection into the sources, the grey reference and the prior (1 where
+    invalid). The per-source costs ``[K, N, H, W]`` are reduced as the hypotheses go and
+    never stored: at 320x240 with 3 sources and 48 hypotheses they were 44 MB, and the
+    passes over them (per-source argmin, the best-two selection) took a third of the sweep."""
     H, W = cam.height, cam.width
     N = src_rgb.shape[0]
     log_s = jnp.log(jnp.asarray(s_max, jnp.float32))
@@ -159,22 +184,21 @@ def _volume(ref_rgb, src_rgb, T_src_ref, prior, valid, cam: Camera, n_hyp, s_max
         ok = (n >= min_window * (2 * radius + 1) ** 2) & src_ok[:, None, None]
         return jnp.where(ok, c, jnp.inf)  # [N, H, W]
 
-    costs = jax.lax.map(cost_at, factors)  # [K, N, H, W]
-    nb = min(n_best, N)
-    # the mean of the best nb sources per hypothesis, taken by repeated minima (N is a few:
-    # cheaper than a sort); +inf (no usable source) stays out of the mean
-    rest = costs
-    total = jnp.zeros(costs.shape[:1] + costs.shape[2:], costs.dtype)
-    count = jnp.zeros_like(total)
-    for _ in range(nb):
-        k = jnp.argmin(rest, 1)
-        m = jnp.take_along_axis(rest, k[:, None], 1)[:, 0]
-        fin = jnp.isfinite(m)
-        total, count = total + jnp.where(fin, m, 0.0), count + fin
-        rest = jnp.where(jnp.arange(N)[None, :, None, None] == k[:, None], jnp.inf, rest)
-    agg = jnp.where(count > 0, total / jnp.maximum(count, 1), jnp.inf)  # [K, H, W]
+    def running_min(best, k_best, c, k):  # strict: the first minimum, as argmin keeps it
+        better = c < best
+        return jnp.where(better, c, best), jnp.where(better, k, k_best)
 
-    return agg, costs, factors, log_s, project, R, d0
+    def one(carry, ks):
+        best_src, k_src, cbest, kbest = carry
+        k, s = ks
+        c = cost_at(s)
+        a = _best_mean(c, min(n_best, N))
+        return running_min(best_src, k_src, c, k) + running_min(cbest, kbest, a, k), a
+
+    inf, zero = lambda *sh: jnp.full(sh, jnp.inf, jnp.float32), lambda *sh: jnp.zeros(sh, jnp.int32)  # noqa: E731
+    (best_src, k_src, cbest, kbest), agg = jax.lax.scan(
+        one, (inf(N, H, W), zero(N, H, W), inf(H, W), zero(H, W)), (jnp.arange(n_hyp, dtype=jnp.int32), factors))
+    return agg, (cbest, kbest), k_src, jnp.isfinite(best_src), factors, log_s, project, R, d0
 
 
 @functools.partial(jax.jit, static_argnames=("cam", "n_hyp", "radius", "n_best"))
@@ -210,14 +234,10 @@ def sweep_depth(ref_rgb: jnp.ndarray, src_rgb: jnp.ndarray, T_src_ref: jnp.ndarr
     N = src_rgb.shape[0]
     if src_ok is None:
         src_ok = jnp.ones((N,), bool)
-    agg, costs, factors, log_s, project, R, d0 = _volume(ref_rgb, src_rgb, T_src_ref, prior, valid, cam, n_hyp, s_max,
-                                                         radius, n_best, src_ok, min_window)
+    agg, (cbest, kbest), k_src, src_fin, factors, log_s, project, R, d0 = _volume(
+        ref_rgb, src_rgb, T_src_ref, prior, valid, cam, n_hyp, s_max, radius, n_best, src_ok, min_window)
 
-    kbest = jnp.argmin(agg, 0)  # [H, W]
-    k_src = jnp.argmin(costs, 0)  # [N, H, W] each source's own best hypothesis
-    src_fin = jnp.isfinite(jnp.min(costs, 0))
     n_agree = jnp.sum((jnp.abs(k_src - kbest[None]) <= exclusion) & src_fin, 0)
-    cbest = jnp.min(agg, 0)
     ks = jnp.arange(n_hyp)[:, None, None]
     far = jnp.abs(ks - kbest[None]) > exclusion
     second = jnp.min(jnp.where(far, agg, jnp.inf), 0)
@@ -327,14 +347,13 @@ def sweep_depth_reference(ref_rgb, src_rgb, T_src_ref, prior, valid, cam: Camera
 
 
 def gaussian_blur(x: jnp.ndarray, sigma: float) -> jnp.ndarray:
-    """``x [H, W]`` blurred by a separable Gaussian of ``sigma`` pixels (zero padding: use
-    it for normalised convolution, where the same blur of the weights divides it out)."""
+    """``x [H, W]`` blurred by a separable Gaussian of ``sigma`` pixels, truncated at 3
+    sigma (zero padding: use it for normalised convolution, where the same blur of the
+    weights divides it out). The window sums of :func:`udgs_jax.slam.blur.window_sum`: at
+    320x240 and sigma 19 px, 2.9 ms against 225 for ``lax.conv_general_dilated``."""
     r = max(1, int(np.ceil(3 * sigma)))
     k = np.exp(-0.5 * (np.arange(-r, r + 1) / sigma) ** 2)
-    k = jnp.asarray(k / k.sum(), x.dtype)
-    y = jax.lax.conv_general_dilated(x[None, None], k[None, None, :, None], (1, 1), [(r, r), (0, 0)])
-    y = jax.lax.conv_general_dilated(y, k[None, None, None, :], (1, 1), [(0, 0), (r, r)])
-    return y[0, 0]
+    return window_sum(jnp.pad(x, r)[..., None], k / k.sum())[..., 0]
 
 
 @functools.partial(jax.jit, static_argnames=("sigma", "keep_scale"))
