@@ -210,8 +210,9 @@ def test_slam_keyframes_take_the_swept_depth(keep_scale):
                             np.ones((CAM.height, CAM.width), bool), CAM))
     bad = lambda fr: np.where(fr.depth < 1.8, fr.depth * 1.25, fr.depth * 0.6).astype(np.float32)  # noqa: E731
     # the agreement test judges depth by the prior, which is wrong here by design
+    # capacity: the map reaches 15k Gaussians by frame 6; starting there compiles each step once
     cfg = SlamConfig(**FAST).replace(kf_depth_mvs=True, lost_agreement=0.0, kf_depth_fuse=False, oracle_poses=True,
-                                     optimize_kf_poses=False,
+                                     optimize_kf_poses=False, capacity=32768,
                                      mvs_keep_scale_q=0.0 if keep_scale else 2.0)
     res = run(frames, cfg, bad)
     assert not res.diverged
@@ -362,7 +363,8 @@ def test_slam_reseat_moves_the_first_keyframes_gaussians(reseat):
                             np.ones((CAM.height, CAM.width), bool), CAM))
     bad = lambda fr: np.where(fr.depth < 1.8, fr.depth * 1.25, fr.depth * 0.6).astype(np.float32)  # noqa: E731
     cfg = SlamConfig(**FAST).replace(kf_depth_mvs=True, lost_agreement=0.0, kf_depth_fuse=False, oracle_poses=True,
-                                     optimize_kf_poses=False, mvs_keep_scale_q=2.0, mvs_reseat=reseat)
+                                     optimize_kf_poses=False, mvs_keep_scale_q=2.0, mvs_reseat=reseat,
+                                     capacity=32768)  # as in the test above: each step compiles once
     res = run(frames, cfg, bad)
     assert len(res.kf_frames) >= 3
     moved = [f.get("resweep_reseated", 0) for f in res.frame_info if f.get("keyframe")]
