@@ -12,17 +12,12 @@ markdown table (ms).
 from __future__ import annotations
 
 import argparse
-import importlib.util
-import subprocess
 import sys
-import tempfile
 import time
-from pathlib import Path
 
 import numpy as np
 
-REPO = Path(__file__).resolve().parents[1]
-
+from experiments.baseline import module_at
 
 def _scene(capacity: int, n: int, seed: int = 0):
     from udgs_jax import gaussians as G
@@ -51,12 +46,7 @@ def main(argv=None) -> int:
     from udgs_jax import gaussians as G
     from udgs_jax.data.tum import calibration
 
-    src = subprocess.check_output(["git", "show", f"{a.baseline}:udgs_jax/splatting/projection.py"], cwd=REPO, text=True)
-    with tempfile.NamedTemporaryFile("w", suffix=".py", delete=False) as f:
-        f.write(src)
-    spec = importlib.util.spec_from_file_location("projection_baseline", f.name)
-    old = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(old)
+    old = module_at(a.baseline, "udgs_jax/splatting/projection.py", "projection_baseline")
 
     cam = calibration("freiburg3")[0].resized(320, 240)
     T = jnp.eye(4)

@@ -14,17 +14,12 @@ agree.
 from __future__ import annotations
 
 import argparse
-import importlib.util
-import subprocess
 import sys
-import tempfile
 import time
-from pathlib import Path
 
 import numpy as np
 
-REPO = Path(__file__).resolve().parents[1]
-
+from experiments.baseline import module_at
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m experiments.bench_sweep", description=__doc__.split("\n")[0])
@@ -40,12 +35,7 @@ def main(argv=None) -> int:
     from udgs_jax.data.dataset import open_dataset
     from udgs_jax.depth import multiview as new
 
-    src = subprocess.check_output(["git", "show", f"{a.baseline}:udgs_jax/depth/multiview.py"], cwd=REPO, text=True)
-    with tempfile.NamedTemporaryFile("w", suffix=".py", delete=False) as f:
-        f.write(src)
-    spec = importlib.util.spec_from_file_location("multiview_baseline", f.name)
-    old = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(old)
+    old = module_at(a.baseline, "udgs_jax/depth/multiview.py", "multiview_baseline")
 
     seq = open_dataset(a.seq, a.data, max_frames=31, scale=0.5)
     fr = [seq[i] for i in (10, 20, 30)]  # fr3_teddy's ground truth starts at frame 4

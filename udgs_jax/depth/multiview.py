@@ -135,7 +135,7 @@ def _best_mean(costs: jnp.ndarray, nb: int) -> jnp.ndarray:
     minima and maxima, which XLA vectorises (an ``argmin`` over the source axis is a
     variadic reduction that it does not); the sums run from the smallest value up."""
     v = [costs[i] for i in range(costs.shape[0])]
-    for i in range(len(v)):  # bubble network: v[i] becomes the i-th smallest
+    for i in range(nb):  # bubble passes: v[i] becomes the i-th smallest, the first nb suffice
         for j in range(len(v) - 1, i, -1):
             v[j - 1], v[j] = jnp.minimum(v[j - 1], v[j]), jnp.maximum(v[j - 1], v[j])
     total = jnp.zeros_like(v[0])
@@ -195,9 +195,9 @@ def _volume(ref_rgb, src_rgb, T_src_ref, prior, valid, cam: Camera, n_hyp, s_max
         a = _best_mean(c, min(n_best, N))
         return running_min(best_src, k_src, c, k) + running_min(cbest, kbest, a, k), a
 
-    inf, zero = lambda *sh: jnp.full(sh, jnp.inf, jnp.float32), lambda *sh: jnp.zeros(sh, jnp.int32)  # noqa: E731
-    (best_src, k_src, cbest, kbest), agg = jax.lax.scan(
-        one, (inf(N, H, W), zero(N, H, W), inf(H, W), zero(H, W)), (jnp.arange(n_hyp, dtype=jnp.int32), factors))
+    init = (jnp.full((N, H, W), jnp.inf, jnp.float32), jnp.zeros((N, H, W), jnp.int32),
+            jnp.full((H, W), jnp.inf, jnp.float32), jnp.zeros((H, W), jnp.int32))
+    (best_src, k_src, cbest, kbest), agg = jax.lax.scan(one, init, (jnp.arange(n_hyp, dtype=jnp.int32), factors))
     return agg, (cbest, kbest), k_src, jnp.isfinite(best_src), factors, log_s, project, R, d0
 
 
