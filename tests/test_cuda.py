@@ -48,18 +48,24 @@ def _ffi_include_dir() -> str:
 
 @pytest.mark.skipif(shutil.which("nvcc") is None, reason="nvcc not found: the CUDA sources cannot be compiled here")
 def test_cuda_sources_compile():
-    """Full compile (front end, device code generation and ptxas) of the kernel for one arch."""
+    """The kernel compiles for one arch without warnings of its own: front end and device code
+    generation always; ptxas and the host object too unless the installed extension was built
+    from this very source (newer than it), whose build ran them for every configured arch
+    (ptxas is two thirds of the 34 s a full compile takes on the 2-core machines)."""
+    mod = _cuda_module()
+    built = mod is not None and os.path.getmtime(mod.__file__) >= os.path.getmtime(CU_SOURCE)
     with tempfile.TemporaryDirectory() as tmp:
+        out = os.path.join(tmp, "rasterize_cuda.ptx" if built else "rasterize_cuda.o")
         cmd = [
             shutil.which("nvcc"), "-std=c++17", "-O3", "-arch=sm_80", "-Xcompiler", "-fPIC",
-            "-isystem", _ffi_include_dir(), "-c", str(CU_SOURCE), "-o", os.path.join(tmp, "rasterize_cuda.o"),
+            "-isystem", _ffi_include_dir(), "--ptx" if built else "-c", str(CU_SOURCE), "-o", out,
         ]
         res = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
         log = res.stdout + res.stderr
         assert res.returncode == 0, f"nvcc failed ({' '.join(cmd)}):\n{log}"
         own = [line for line in log.splitlines() if "rasterize_cuda.cu" in line and "warning" in line]
         assert not own, "nvcc warnings in rasterize_cuda.cu:\n" + "\n".join(own)
-        assert os.path.getsize(os.path.join(tmp, "rasterize_cuda.o")) > 0
+        assert os.path.getsize(out) > 0
 
 
 def _cuda_module():

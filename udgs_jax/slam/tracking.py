@@ -33,6 +33,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
+from udgs_jax.compile_options import jit
 from udgs_jax.gaussians import activate
 from udgs_jax.geometry import Camera, make_pose, pose_inverse, quat_to_rotmat, retract, rotmat_to_quat, se3_log
 from udgs_jax.slam.config import SlamConfig
@@ -518,7 +519,7 @@ def track_adam(gs, cam: Camera, T_init: jnp.ndarray, exposure0: jnp.ndarray, fr:
     return retract(p["tau"], T_init), p["exposure"], loss, iters
 
 
-@functools.partial(jax.jit, static_argnames=("cam", "cfg"))
+@functools.partial(jit, static_argnames=("cam", "cfg"))
 def track_step(state: SlamState, frame: FrameData, cam: Camera, cfg: SlamConfig) -> tuple[SlamState, TrackInfo]:
     """Track one frame against the map; returns the new state and :class:`TrackInfo`.
 
@@ -621,7 +622,7 @@ def track_step(state: SlamState, frame: FrameData, cam: Camera, cfg: SlamConfig)
     return new_state, info
 
 
-@functools.partial(jax.jit, static_argnames=("cam",))
+@functools.partial(jit, static_argnames=("cam",))
 def render_view(gmap, T_cw, cam: Camera, rs_twist=None):
     """Full render of the map at ``T_cw`` (for evaluation, insertion and debugging);
     ``rs_twist``: as :func:`~udgs_jax.splatting.render`'s (a rolling-shutter frame)."""
