@@ -32,6 +32,7 @@ def main(argv=None) -> int:
 
     import jax
 
+    jax.config.update("jax_enable_compilation_cache", False)  # every compilation from scratch
     from experiments.tum import _parse_set, camera_settings, run_config
     from udgs_jax import slam
     from udgs_jax.compile_options import FAST_COMPILE
