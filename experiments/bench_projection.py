@@ -19,6 +19,7 @@ import numpy as np
 
 from experiments.baseline import module_at
 
+
 def _scene(capacity: int, n: int, seed: int = 0):
     from udgs_jax import gaussians as G
 

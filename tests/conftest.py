@@ -6,7 +6,7 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 
 # The suite compiles far more than it runs: udgs_jax.compile_options' faster compilation of
-# track_step and render_view (1.5x, for a few % of their run time), set before udgs_jax is
+# track_step and render_view (1.3-1.5x, for a few % of their run time), set before udgs_jax is
 # imported (here and in the CLI runs the tests start, which inherit it) unless set otherwise.
 os.environ.setdefault("UDGS_FAST_COMPILE", "1")
 

@@ -2,10 +2,10 @@
 
 XLA's CPU backend has two code generators for its fusions. The newer "fusion emitters" (its
 default) give these programs their best run time; the older elemental emitters compile them
-in two thirds of the time and run them slightly slower. Measured side by side on fr1_xyz at
-320x240 (``python -m experiments.bench_compile``, experiments/results/speed.md,
-"Compilation"): ``track_step`` 6.9 -> 4.7 s to compile and 122 -> 127 ms a call,
-``render_view`` 0.98 -> 0.67 s and the same speed. ``map_step`` compiles in the same time
+in two thirds to three quarters of the time and run them slightly slower. Measured side by
+side on fr1_xyz at 320x240 (``python -m experiments.bench_compile``, two runs,
+experiments/results/speed.md, "Compilation"): ``track_step`` 6.3-6.9 -> 4.7-4.9 s to compile
+and 3-4 % slower a call, ``render_view`` 1.4x faster to compile and the same speed. ``map_step`` compiles in the same time
 with either and runs 11 % slower with the older one, so it always keeps XLA's defaults.
 
 A run with a warm persistent compilation cache (``experiments.tum``'s default) compiles
