@@ -140,18 +140,6 @@ def quat_to_rotmat(q: jnp.ndarray) -> jnp.ndarray:
     )
 
 
-def quat_multiply(p: jnp.ndarray, q: jnp.ndarray) -> jnp.ndarray:
-    """Hamilton product ``p q`` of ``[..., 4]`` wxyz quaternions: the rotation ``q``, then ``p``."""
-    pw, px, py, pz = p[..., 0], p[..., 1], p[..., 2], p[..., 3]
-    qw, qx, qy, qz = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    return jnp.stack([
-        pw * qw - px * qx - py * qy - pz * qz,
-        pw * qx + px * qw + py * qz - pz * qy,
-        pw * qy - px * qz + py * qw + pz * qx,
-        pw * qz + px * qy - py * qx + pz * qw,
-    ], -1)
-
-
 def rotmat_to_quat(R: jnp.ndarray) -> jnp.ndarray:
     """``[..., 3, 3] -> [..., 4]`` wxyz unit quaternion (Shepperd's method, branch-free)."""
     m00, m11, m22 = R[..., 0, 0], R[..., 1, 1], R[..., 2, 2]

@@ -148,8 +148,6 @@ map_iters_frame: 0
 final_refine_iters: 200
 # The closing refinement also refines every keyframe's pose (the first stays fixed for gauge), at rates falling linearly to zero: a photometric bundle adjustment over the whole map; each other frame then moves with the keyframes around it (its correction interpolated between the one before and the one after). Measured on fr3_teddy 200 frames: ATE 1.18 -> 0.97 cm and PSNR 23.4 -> 23.7 dB (map_fidelity.md section 4).
 final_refine_poses: true
-# In the closing bundle adjustment each Gaussian moves with the keyframe that seeded it (held fixed in that keyframe's camera frame), so that a keyframe pose corrected there takes its own geometry along.
-final_refine_anchor: false
 # Keyframes rendered per mapping iteration, sampled from W = W_k u W_r (a stochastic estimate of the sum in Eq. 11).
 map_views_per_iter: 2
 # Always include the newest keyframe in each mapping iteration.

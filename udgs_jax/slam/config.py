@@ -153,8 +153,6 @@ DOCS: dict[str, str] = {
     "gauge), at rates falling linearly to zero: a photometric bundle adjustment over the whole map; each other frame "
     "then moves with the keyframes around it (its correction interpolated between the one before and the one after). "
     "Measured on fr3_teddy 200 frames: ATE 1.18 -> 0.97 cm and PSNR 23.4 -> 23.7 dB (map_fidelity.md section 4).",
-    "final_refine_anchor": "In the closing bundle adjustment each Gaussian moves with the keyframe that seeded it "
-    "(held fixed in that keyframe's camera frame), so that a keyframe pose corrected there takes its own geometry along.",
     "lr_kf_pose_mult": "Window keyframe poses are refined at this times the tracking rates (MonoGS 0.5).",
     "optimize_kf_poses": "Refine the window keyframes' poses in mapping (the oldest stays fixed).",
     "isotropy_weight": "Weight of the isotropy regulariser mean|s - mean(s)|.",
@@ -281,7 +279,6 @@ class SlamConfig:
     map_iters_frame: int = 0
     final_refine_iters: int = 200
     final_refine_poses: bool = True
-    final_refine_anchor: bool = False
     map_views_per_iter: int = 2
     map_latest_view: bool = True
     map_project_colors: bool = True

@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import optax
 
 from udgs_jax.gaussians import activate
-from udgs_jax.geometry import Camera, pose_inverse, quat_multiply, rotmat_to_quat, se3_exp
+from udgs_jax.geometry import Camera, se3_exp
 from udgs_jax.slam.config import SlamConfig
 from udgs_jax.slam.losses import isotropy_loss, mapping_loss
 from udgs_jax.slam.state import SlamState, gauss_optimizer, kf_optimizer, kf_params
@@ -152,34 +152,6 @@ def kf_rate(i, kf_decay):
     return jnp.where(kf_decay > 0, jnp.clip(1.0 - i / jnp.maximum(kf_decay, 1), 0.0, 1.0), 1.0)
 
 
-def anchored_params(gp: dict, kp: dict, kfs, g, moving: jnp.ndarray) -> dict:
-    """``final_refine_anchor``: each Gaussian rides with the keyframe that seeded it.
-
-    A keyframe's Gaussians were placed from its depth at its pose; where the pose was off
-    when they were seeded, they are off with it, and a bundle adjustment that moves the pose
-    alone leaves them behind (and its own view then pulls the pose back onto them). Here a
-    Gaussian of keyframe ``k`` (``kf_id``) is held fixed in that keyframe's camera frame
-    while ``moving[k]``: its world mean and rotation are ``M_k = P_k^-1 Exp(-tau_k) P_k``
-    applied to the parameters, with ``P_k`` the keyframe's world-to-camera pose and
-    ``tau_k`` the pose's update (``Exp(tau_k) P_k``). Differentiable in ``tau``, so each
-    keyframe's pose gradient carries what its Gaussians do in every other view.
-
-    ``gp``: the Gaussian parameters (``[C, 3]`` means, ``[C, 4]`` wxyz quats); ``kp``: the
-    keyframe tangents (``[K, 3]`` rho, theta); ``moving``: ``[K]`` bool. Returns ``gp`` with
-    the means and quats of the Gaussians of moving keyframes transformed.
-    """
-    K = kfs.capacity
-    tau = jnp.concatenate([kp["rho"], kp["theta"]], -1)
-    M = pose_inverse(kfs.poses) @ se3_exp(-tau) @ kfs.poses  # [K, 4, 4]
-    kid = jnp.clip(g.kf_id, 0, K - 1)
-    rides = g.active & (g.kf_id >= 0) & moving[kid]
-    R, t = M[kid, :3, :3], M[kid, :3, 3]  # [C, 3, 3], [C, 3]
-    means = jnp.einsum("cij,cj->ci", R, gp["means"]) + t
-    quats = quat_multiply(rotmat_to_quat(M[:, :3, :3])[kid], gp["quats"])
-    return dict(gp, means=jnp.where(rides[:, None], means, gp["means"]),
-                quats=jnp.where(rides[:, None], quats, gp["quats"]))
-
-
 def _iterate(state, n_iters, cam, cfg, key, k_it, views, pose_mask, in_win, force_latest, kf_decay):
     """``views [L]`` (-1: none) to draw from; ``pose_mask [K]``: the poses that move;
     ``in_win [K]``: the window (its exposures move, but the oldest's); ``force_latest``
@@ -193,11 +165,7 @@ def _iterate(state, n_iters, cam, cfg, key, k_it, views, pose_mask, in_win, forc
     gopt, kopt = gauss_optimizer(cfg), kf_optimizer(cfg)
     V = max(1, cfg.map_views_per_iter)
 
-    anchor = cfg.final_refine_poses and cfg.final_refine_anchor
-
     def loss_fn(gp, kp, picks, offsets):
-        if anchor:
-            gp = anchored_params(gp, kp, kfs, g, pose_mask & (kf_decay > 0))
         gm = activate(g.with_params(gp))
         total = 0.0
         seen = []
@@ -255,8 +223,6 @@ def _iterate(state, n_iters, cam, cfg, key, k_it, views, pose_mask, in_win, forc
     c0 = (g.params(), kf_params(kfs), state.gauss_opt, state.kf_opt, jnp.asarray(0.0, jnp.float32),
           g.grad2d_sum, g.grad2d_count)
     gp, kp, go, ko, loss, gsum, gcnt = jax.lax.fori_loop(0, n_iters, body, c0)
-    if anchor:
-        gp = anchored_params(gp, kp, kfs, g, pose_mask & (kf_decay > 0))
     tau = jnp.concatenate([kp["rho"], kp["theta"]], -1)
     from udgs_jax.slam.tracking import orthonormalize
 
