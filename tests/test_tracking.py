@@ -221,15 +221,17 @@ def _tiny_problem(seed=5, cam=TINY_CAM):
     return sc, fr, mask, T0
 
 
-def test_residuals_sum_to_tracking_loss(x64):
+@pytest.mark.parametrize("form", ["expected", "mapping"])
+def test_residuals_sum_to_tracking_loss(x64, form):
     sc, fr, mask, T0 = _tiny_problem()
     ex = jnp.asarray([0.02, -0.01])
 
     @jax.jit
     def both(T0):
         o = render(*sc, TINY_CAM, T0)
-        r, c = tracking_residuals(o.color, o.depth, o.alpha, fr.rgb, fr.depth, fr.depth_valid, mask, ex, 0.4, 0.95)
-        return r, c, tracking_loss(o, fr.rgb, fr.depth, fr.depth_valid, mask, ex, 0.4, 0.95)
+        r, c = tracking_residuals(o.color, o.depth, o.alpha, fr.rgb, fr.depth, fr.depth_valid, mask, ex, 0.4, 0.95,
+                                  geo_form=form)
+        return r, c, tracking_loss(o, fr.rgb, fr.depth, fr.depth_valid, mask, ex, 0.4, 0.95, geo_form=form)
 
     r, c, loss = both(T0)
     assert float(jnp.sum(c[..., :3] > 0)) > 100 and float(jnp.sum(c[..., 3] > 0)) > 100
@@ -239,12 +241,13 @@ def test_residuals_sum_to_tracking_loss(x64):
 
 
 @pytest.mark.parametrize("kernel", ["l1", "cauchy"])
-def test_gn_step_equals_dense_normal_equations(x64, kernel):
+@pytest.mark.parametrize("form", ["expected", "mapping"])
+def test_gn_step_equals_dense_normal_equations(x64, kernel, form):
     """The 8x8 system from forward mode + analytic exposure columns equals the one built from
     a dense reverse-mode Jacobian of the residual function w.r.t. [tau, a, b] (Huber on every
-    channel, or with geo_kernel 'cauchy' a Cauchy depth channel)."""
+    channel, or with geo_kernel 'cauchy' a Cauchy depth channel; either geometric residual)."""
     sc, fr, mask, T0 = _tiny_problem(cam=MICRO_CAM)
-    cfg = SlamConfig(lambda_color=0.4, track_huber=2.0, geo_kernel=kernel)
+    cfg = SlamConfig(lambda_color=0.4, track_huber=2.0, geo_kernel=kernel, track_geo_form=form)
     cauchy = kernel == "cauchy"
     ex0 = jnp.asarray([0.01, 0.0])
     sys_ = jax.jit(gn_system, static_argnums=(1, 6))(sc, MICRO_CAM, T0, ex0, fr, mask, cfg)
@@ -252,7 +255,7 @@ def test_gn_step_equals_dense_normal_equations(x64, kernel):
     def residuals(p):
         o = render(*sc, MICRO_CAM, retract(p[:6], T0))
         r, c = tracking_residuals(o.color, o.depth, o.alpha, fr.rgb, fr.depth, fr.depth_valid, mask, ex0 + p[6:],
-                                  cfg.lambda_color, cfg.track_alpha_depth)
+                                  cfg.lambda_color, cfg.track_alpha_depth, geo_form=form)
         return r, c
 
     p0 = jnp.zeros(8)

@@ -52,6 +52,8 @@ track_scale: 1.0
 track_block_low_pass: false
 # Tracking uses the depth term only where rendered opacity exceeds this (MonoGS 0.95).
 track_alpha_depth: 0.95
+# MonoGS's geometric residual (the expected depth), with its 0.95 threshold.
+track_geo_form: expected
 # Tracking photometric mask: image gradient above this times its median (MonoGS 1.1).
 rgb_grad_mult: 1.1
 # Start tracking from the constant-velocity prediction (else from the previous pose).

@@ -86,7 +86,15 @@ DOCS: dict[str, str] = {
     "the full-resolution render block-averaged (projection.block_low_pass: 0.1375 px^2 at half resolution) instead of "
     "3DGS's 0.3 px^2, which blurs every splat more than the block-averaged frame is blurred and biases the pose "
     "(experiments/results/tracking_gn.md).",
-    "track_alpha_depth": "Tracking uses the depth term only where rendered opacity exceeds this (MonoGS 0.95).",
+    "track_geo_form": "Tracking's geometric residual: 'mapping' (mapping's D_hat - alpha D, each pixel weighted by "
+    "its rendered opacity) or 'expected' (the expected depth D_hat / alpha - D, MonoGS's). 'mapping' with "
+    "track_alpha_depth 0 measured against 'expected' with 0.95 (320x240, sensor depth): fr3_teddy 200 frames ATE "
+    "SE(3) 1.03 -> 0.75 cm, Sim(3) scale 1.016 -> 1.009 (1.021 -> 1.015 as tracked), Sim(3) 0.574 -> 0.577 cm, "
+    "+0.07 dB; fr1_xyz 0.296 -> 0.295 cm; fr1_xyz FastDepth 0.282 -> 0.285 cm (experiments/results/tracking_gn.md "
+    "section 12).",
+    "track_alpha_depth": "Tracking uses the depth term only where rendered opacity exceeds this (0: every valid "
+    "depth pixel, which the 'mapping' residual weights by its opacity; MonoGS 0.95, with the 'expected' residual, "
+    "whose division is ill-defined on half-covered pixels).",
     "rgb_grad_mult": "Tracking photometric mask: image gradient above this times its median (MonoGS 1.1).",
     "const_velocity": "Start tracking from the constant-velocity prediction (else from the previous pose).",
     "max_track_loss": "A frame whose final tracking loss exceeds this (or is not finite) is flagged as diverged.",
@@ -241,7 +249,8 @@ class SlamConfig:
     track_huber: float = 0.5
     track_scale: float = 0.5
     track_block_low_pass: bool = False
-    track_alpha_depth: float = 0.95
+    track_alpha_depth: float = 0.0
+    track_geo_form: str = "mapping"
     rgb_grad_mult: float = 1.1
     const_velocity: bool = True
     max_track_loss: float = 1.0

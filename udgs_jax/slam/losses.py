@@ -1,17 +1,19 @@
 """Losses of tracking and mapping (paper Eqs. 8-10) and their pixel masks.
 
 Depth convention: the renderer's depth is ``D_hat = sum z_i alpha_i T_i`` (not divided by
-the accumulated opacity). Tracking compares the *expected* depth ``D_hat / alpha`` with the
-target on pixels where ``alpha`` exceeds ``track_alpha_depth`` (0.95, as MonoGS): there the
-division removes the up-to-5 % bias toward zero of ``D_hat`` while the threshold keeps
-half-covered pixels (whose expected depth is ill-defined) out of the pose gradient.
-Mapping compares ``D_hat`` with ``alpha * D`` on every valid-depth pixel:
-``D_hat - alpha D = sum_i w_i (z_i - D)`` pulls each Gaussian toward the target depth in
-proportion to its blending weight and is zero at the right geometry whatever the opacity.
+the accumulated opacity). Mapping compares ``D_hat`` with ``alpha * D`` on every valid-depth
+pixel: ``D_hat - alpha D = sum_i w_i (z_i - D)`` pulls each Gaussian toward the target depth
+in proportion to its blending weight and is zero at the right geometry whatever the opacity.
 (The raw ``|D_hat - D|`` of MonoGS is biased: where ``alpha < 1`` it pushes the Gaussians
 behind the surface; measured here as a 2-4 cm depth bias that tracking then inherits.)
 A separate coverage term ``coverage * mean(1 - alpha)`` on valid-depth pixels then asks
 for opacity where the depth says there is a surface (what the raw loss did implicitly).
+Tracking uses the same residual by default (``track_geo_form='mapping'``, every valid-depth
+pixel, each weighted by its opacity). MonoGS's form compares the *expected* depth
+``D_hat / alpha`` with the target where ``alpha`` exceeds ``track_alpha_depth`` (0.95),
+which keeps half-covered pixels, whose expected depth is ill-defined, out of the pose
+gradient (``'expected'``); on fr3_teddy it left the tracked trajectory 2 % short, the
+mapping form 1.5 % (experiments/results/tracking_gn.md section 12).
 """
 from __future__ import annotations
 
@@ -68,7 +70,7 @@ def geo_cost(r: jnp.ndarray, k: jnp.ndarray, kernel: str = "l1") -> jnp.ndarray:
 
 
 def tracking_loss(out, rgb, depth, depth_valid, rgb_mask, exposure, lam: float, alpha_depth: float,
-                  depth_weight=None, kernel: str = "l1", kernel_scale: float = 0.05):
+                  depth_weight=None, kernel: str = "l1", kernel_scale: float = 0.05, geo_form: str = "expected"):
     """Eq. 10 for tracking: ``lam * E_pho + (1 - lam) * E_geo``.
 
     E_pho: L1 of the exposure-corrected render, weighted by rendered opacity, on ``rgb_mask``
@@ -76,15 +78,21 @@ def tracking_loss(out, rgb, depth, depth_valid, rgb_mask, exposure, lam: float, 
     ``kernel_scale * depth``; L1 by default) of the expected depth on valid (filtered)
     depth where opacity > ``alpha_depth``, each pixel weighted by ``depth_weight``
     ([H, W] in [0, 1], the prior's confidence; None = 1) and normalised by the pixel count,
-    so that an unreliable prior weighs less against the colour term.
+    so that an unreliable prior weighs less against the colour term. ``geo_form``: the
+    geometric residual, ``"expected"`` (``D_hat / alpha - D``) or ``"mapping"`` (mapping's
+    ``D_hat - alpha D``; threshold ``kernel_scale * alpha * D``), as :func:`tracking_residuals`.
     """
     img = apply_exposure(out.color, exposure)
     l1 = jnp.abs(img - rgb).sum(-1) * out.alpha
     e_pho = _masked_mean(l1, rgb_mask) / 3.0
     a = out.alpha
     dmask = depth_valid & (a > alpha_depth)
-    d_exp = out.depth / jnp.maximum(a, 1e-6)
-    cost = geo_cost(d_exp - depth, kernel_scale * depth, kernel)
+    if geo_form == "mapping":
+        cost = geo_cost(out.depth - a * depth, kernel_scale * jax.lax.stop_gradient(a) * depth, kernel)
+    elif geo_form == "expected":
+        cost = geo_cost(out.depth / jnp.maximum(a, 1e-6) - depth, kernel_scale * depth, kernel)
+    else:
+        raise ValueError(f"unknown geometric residual form {geo_form!r}")
     if depth_weight is not None:
         cost = cost * depth_weight
     e_geo = _masked_mean(cost, dmask)
@@ -92,13 +100,14 @@ def tracking_loss(out, rgb, depth, depth_valid, rgb_mask, exposure, lam: float, 
 
 
 def tracking_residuals(color, depth_render, alpha, rgb, depth, depth_valid, rgb_mask, exposure, lam: float,
-                       alpha_depth: float, depth_weight=None):
+                       alpha_depth: float, depth_weight=None, geo_form: str = "expected"):
     """The per-pixel residuals of :func:`tracking_loss` and the weights that make it their sum.
 
     Args: the render at the pose (``color [H, W, 3]``, ``depth_render [H, W]`` = D_hat,
     ``alpha [H, W]``) and the target as :func:`tracking_loss` takes it.
     Returns ``(r, c)``, both ``[H, W, 4]`` (3 colour channels, then depth): ``r`` the
-    residuals ``alpha (exp(a) C + b - I)`` and ``D_hat / alpha - D``, zero off their masks;
+    residuals ``alpha (exp(a) C + b - I)`` and ``D_hat / alpha - D`` (``geo_form``
+    ``"expected"``) or ``D_hat - alpha D`` (``"mapping"``), zero off their masks;
     ``c`` the constant weights with ``sum(c |r|) == tracking_loss`` (``lam / (3 n_pho)`` on
     ``rgb_mask``, ``(1 - lam) / n_geo`` on valid depth with ``alpha > alpha_depth`` times
     ``depth_weight`` where given, else 0; the GN path's own Huber cost is its robust kernel).
@@ -109,7 +118,12 @@ def tracking_residuals(color, depth_render, alpha, rgb, depth, depth_valid, rgb_
     dmask = depth_valid & (alpha > alpha_depth)
     d_exp = depth_render / jnp.maximum(alpha, 1e-6)
     r_pho = jnp.where(rgb_mask[..., None], alpha[..., None] * (img - rgb), 0.0)
-    r_geo = jnp.where(dmask, d_exp - depth, 0.0)
+    if geo_form == "mapping":
+        r_geo = jnp.where(dmask, depth_render - alpha * depth, 0.0)
+    elif geo_form == "expected":
+        r_geo = jnp.where(dmask, d_exp - depth, 0.0)
+    else:
+        raise ValueError(f"unknown geometric residual form {geo_form!r}")
     n_pho = jnp.maximum(jnp.sum(rgb_mask), 1).astype(r_pho.dtype)
     n_geo = jnp.maximum(jnp.sum(dmask), 1).astype(r_pho.dtype)
     c_pho = jnp.where(rgb_mask, lam / (3.0 * n_pho), 0.0)

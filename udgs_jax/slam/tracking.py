@@ -329,7 +329,7 @@ def residual_jacobian(images, d_images, exposure, fr: FrameData, rgb_mask, cfg: 
 
     def res(col, dep, al, ex):
         return tracking_residuals(col, dep, al, fr.rgb, fr.depth, fr.depth_valid, rgb_mask, ex,
-                                  cfg.lambda_track, cfg.track_alpha_depth, fr.depth_weight)
+                                  cfg.lambda_track, cfg.track_alpha_depth, fr.depth_weight, cfg.track_geo_form)
 
     z = lambda x: jnp.zeros((2, *x.shape), dt)  # noqa: E731
     t_img = [jnp.concatenate([d, z(p)], 0) for d, p in zip(d_images, images)]
@@ -493,7 +493,7 @@ def track_adam(gs, cam: Camera, T_init: jnp.ndarray, exposure0: jnp.ndarray, fr:
         out = render(*gs, cam, T, low_pass=low_pass)
         return tracking_loss(out, fr.rgb, fr.depth, fr.depth_valid, rgb_mask, p["exposure"],
                              cfg.lambda_track, cfg.track_alpha_depth, fr.depth_weight, cfg.geo_kernel,
-                             cfg.geo_kernel_scale)
+                             cfg.geo_kernel_scale, cfg.track_geo_form)
 
     lr = {"tau": jnp.array([cfg.track_lr_trans] * 3 + [cfg.track_lr_rot] * 3, jnp.float32),
           "exposure": jnp.full((2,), cfg.track_lr_exposure, jnp.float32)}
