@@ -90,8 +90,8 @@ DOCS: dict[str, str] = {
     "its rendered opacity) or 'expected' (the expected depth D_hat / alpha - D, MonoGS's). 'mapping' with "
     "track_alpha_depth 0 measured against 'expected' with 0.95 (320x240, sensor depth): fr3_teddy 200 frames ATE "
     "SE(3) 1.03 -> 0.75 cm, Sim(3) scale 1.016 -> 1.009 (1.021 -> 1.015 as tracked), Sim(3) 0.574 -> 0.577 cm, "
-    "+0.07 dB; fr1_xyz 0.296 -> 0.295 cm; fr1_xyz FastDepth 0.282 -> 0.285 cm (experiments/results/tracking_gn.md "
-    "section 12).",
+    "+0.07 dB; fr1_xyz 0.296 -> 0.295 cm; fr1_xyz FastDepth 0.282 -> 0.285 cm; fr3_teddy with the simulated "
+    "sim:absrel=0.08 prior (a simulation) 1.16 -> 1.02 cm (experiments/results/tracking_gn.md section 12).",
     "track_alpha_depth": "Tracking uses the depth term only where rendered opacity exceeds this (0: every valid "
     "depth pixel, which the 'mapping' residual weights by its opacity; MonoGS 0.95, with the 'expected' residual, "
     "whose division is ill-defined on half-covered pixels).",
