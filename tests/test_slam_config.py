@@ -35,6 +35,8 @@ def test_unknown_key_and_types(tmp_path):
         config_from_dict({"track_iters": 2.5})
     with pytest.raises(ValueError, match="align_depth"):
         config_from_dict({"align_depth": "median"})
+    with pytest.raises(ValueError, match="track_geo_form must be mapping or expected"):
+        config_from_dict({"track_geo_form": "raw"})
     p = tmp_path / "c.yaml"
     p.write_text("track_iters: 7\nbogus: 1\n")
     with pytest.raises(ValueError, match=str(p)):

@@ -359,6 +359,8 @@ class SlamConfig:
             raise ValueError(f"init_pose must be identity or gt, got {self.init_pose!r}")
         if self.window_size < 2:
             raise ValueError("window_size must be >= 2")
+        if self.track_geo_form not in ("mapping", "expected"):
+            raise ValueError(f"track_geo_form must be mapping or expected, got {self.track_geo_form!r}")
         if self.track_method not in ("gn", "adam"):
             raise ValueError(f"track_method must be gn or adam, got {self.track_method!r}")
         if self.track_gn_iters < 1 or not self.track_huber > 0:

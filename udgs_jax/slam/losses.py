@@ -69,6 +69,18 @@ def geo_cost(r: jnp.ndarray, k: jnp.ndarray, kernel: str = "l1") -> jnp.ndarray:
     raise ValueError(f"unknown geometric kernel {kernel!r}")
 
 
+def geo_residual(depth_render, alpha, depth, form: str = "mapping"):
+    """The geometric residual ``[H, W]`` and its robust threshold's depth scale ``[H, W]``
+    (times ``kernel_scale``): ``"mapping"`` ``D_hat - alpha D`` with ``alpha D`` (the alpha
+    without a gradient: a threshold, not a path to the opacity), or ``"expected"``
+    ``D_hat / alpha - D`` with ``D``."""
+    if form == "mapping":
+        return depth_render - alpha * depth, jax.lax.stop_gradient(alpha) * depth
+    if form == "expected":
+        return depth_render / jnp.maximum(alpha, 1e-6) - depth, depth
+    raise ValueError(f"unknown geometric residual form {form!r}")
+
+
 def tracking_loss(out, rgb, depth, depth_valid, rgb_mask, exposure, lam: float, alpha_depth: float,
                   depth_weight=None, kernel: str = "l1", kernel_scale: float = 0.05, geo_form: str = "expected"):
     """Eq. 10 for tracking: ``lam * E_pho + (1 - lam) * E_geo``.
@@ -87,12 +99,8 @@ def tracking_loss(out, rgb, depth, depth_valid, rgb_mask, exposure, lam: float, 
     e_pho = _masked_mean(l1, rgb_mask) / 3.0
     a = out.alpha
     dmask = depth_valid & (a > alpha_depth)
-    if geo_form == "mapping":
-        cost = geo_cost(out.depth - a * depth, kernel_scale * jax.lax.stop_gradient(a) * depth, kernel)
-    elif geo_form == "expected":
-        cost = geo_cost(out.depth / jnp.maximum(a, 1e-6) - depth, kernel_scale * depth, kernel)
-    else:
-        raise ValueError(f"unknown geometric residual form {geo_form!r}")
+    r_geo, d_scale = geo_residual(out.depth, a, depth, geo_form)
+    cost = geo_cost(r_geo, kernel_scale * d_scale, kernel)
     if depth_weight is not None:
         cost = cost * depth_weight
     e_geo = _masked_mean(cost, dmask)
@@ -116,14 +124,8 @@ def tracking_residuals(color, depth_render, alpha, rgb, depth, depth_valid, rgb_
     """
     img = apply_exposure(color, exposure)
     dmask = depth_valid & (alpha > alpha_depth)
-    d_exp = depth_render / jnp.maximum(alpha, 1e-6)
     r_pho = jnp.where(rgb_mask[..., None], alpha[..., None] * (img - rgb), 0.0)
-    if geo_form == "mapping":
-        r_geo = jnp.where(dmask, depth_render - alpha * depth, 0.0)
-    elif geo_form == "expected":
-        r_geo = jnp.where(dmask, d_exp - depth, 0.0)
-    else:
-        raise ValueError(f"unknown geometric residual form {geo_form!r}")
+    r_geo = jnp.where(dmask, geo_residual(depth_render, alpha, depth, geo_form)[0], 0.0)
     n_pho = jnp.maximum(jnp.sum(rgb_mask), 1).astype(r_pho.dtype)
     n_geo = jnp.maximum(jnp.sum(dmask), 1).astype(r_pho.dtype)
     c_pho = jnp.where(rgb_mask, lam / (3.0 * n_pho), 0.0)
@@ -223,8 +225,8 @@ def mapping_loss(out, rgb, depth, depth_valid, rgb_valid, exposure, lam: float, 
     dmask = depth_valid
     if alpha_depth > 0:
         dmask = dmask & (out.alpha > alpha_depth)
-    k = kernel_scale * jax.lax.stop_gradient(out.alpha) * depth  # a threshold, not a path to the opacity
-    e_geo = _masked_mean(geo_cost(out.depth - out.alpha * depth, k, kernel), dmask)
+    r_geo, d_scale = geo_residual(out.depth, out.alpha, depth, "mapping")
+    e_geo = _masked_mean(geo_cost(r_geo, kernel_scale * d_scale, kernel), dmask)
     if coverage > 0:  # valid depth = an opaque surface: pull alpha toward 1 there
         e_geo = e_geo + coverage * _masked_mean(1.0 - out.alpha, depth_valid)
     return lam * e_pho + (1.0 - lam) * e_geo
