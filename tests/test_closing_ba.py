@@ -90,3 +90,32 @@ def test_the_decaying_rate_is_optax_linear_schedule():
         ua, sa = a.update(g, sa)
         ub, sb = b.update(g, sb)
         np.testing.assert_allclose(ua, ub * kf_rate(jnp.asarray(i), jnp.asarray(n)), rtol=1e-5, atol=1e-9)
+
+
+def test_retrack_pulls_a_displaced_keyframe_to_the_map():
+    # final_retrack: each keyframe but the first tracked again against the (here exact) map
+    from udgs_jax.slam.tracking import retrack_keyframes
+
+    # full-resolution tracking: at 80x60 the half-resolution images blur the 2 cm Gaussians
+    cfg = SlamConfig(progress=False, depth_filter=False, track_scale=1.0)
+    st, true = _state(cfg, [0.006, -0.004, 0.004, 0.01, 0.0, -0.01])
+    before = _centre_err(st.kfs.poses[2], true[2])
+    out, n = retrack_keyframes(st, CAM, cfg)
+    assert n == 2
+    assert before > 0.007
+    assert _centre_err(out.kfs.poses[2], true[2]) < 0.05 * before
+    assert _centre_err(out.kfs.poses[1], true[1]) < 0.0005  # at its true pose already: stays there
+    np.testing.assert_array_equal(np.asarray(out.kfs.poses[0]), np.asarray(st.kfs.poses[0]))  # gauge
+    # only poses change
+    np.testing.assert_array_equal(np.asarray(out.kfs.exposure), np.asarray(st.kfs.exposure))
+    np.testing.assert_array_equal(np.asarray(out.gmap.n_obs), np.asarray(st.gmap.n_obs))
+
+
+def test_retrack_keeps_the_pose_of_a_keyframe_whose_tracking_fails():
+    from udgs_jax.slam.tracking import retrack_keyframes
+
+    cfg = SlamConfig(progress=False, depth_filter=False, track_scale=1.0, max_track_loss=1e-9)  # every frame fails its check
+    st, _ = _state(cfg, [0.006, -0.004, 0.004, 0.0, 0.0, 0.0])
+    out, n = retrack_keyframes(st, CAM, cfg)
+    assert n == 2
+    np.testing.assert_array_equal(np.asarray(out.kfs.poses), np.asarray(st.kfs.poses))

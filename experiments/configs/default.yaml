@@ -150,6 +150,8 @@ map_iters_frame: 0
 final_refine_iters: 200
 # The closing refinement also refines every keyframe's pose (the first stays fixed for gauge), at rates falling linearly to zero: a photometric bundle adjustment over the whole map; each other frame then moves with the keyframes around it (its correction interpolated between the one before and the one after). Measured on fr3_teddy 200 frames: ATE 1.18 -> 0.97 cm and PSNR 23.4 -> 23.7 dB (map_fidelity.md section 4).
 final_refine_poses: true
+# Before and after the closing refinement, every keyframe but the first is tracked again against the map (the run's tracker, track_step, from the keyframe's pose; udgs_jax.slam.tracking.retrack_keyframes): a motion-only adjustment that takes each pose to the map's optimum, where the refinement's Adam steps leave it where the decaying rate froze it; other frames move with the keyframes around them, as with final_refine_poses. Measured on fr3_teddy 200 frames (sensor depth): ATE SE(3) 0.75 -> 0.50 cm, Sim(3) 0.58 -> 0.50 cm, scale 1.0086 -> 0.9994, PSNR 24.91 -> 24.82 dB (experiments/results/tracking_gn.md section 13).
+final_retrack: true
 # Keyframes rendered per mapping iteration, sampled from W = W_k u W_r (a stochastic estimate of the sum in Eq. 11).
 map_views_per_iter: 2
 # Always include the newest keyframe in each mapping iteration.

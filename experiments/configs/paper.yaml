@@ -92,6 +92,8 @@ map_iters_kf: 30
 map_iters_frame: 2
 # Iterations of a closing map refinement over views drawn from all keyframes (Gaussians only; MonoGS's colour refinement). Runs after the last frame, inside the timed run.
 final_refine_iters: 0
+# No closing re-tracking of the keyframes (a step of this codebase, not the paper's).
+final_retrack: false
 # Keyframes rendered per mapping iteration, sampled from W = W_k u W_r (a stochastic estimate of the sum in Eq. 11).
 map_views_per_iter: 2
 # Always include the newest keyframe in each mapping iteration.

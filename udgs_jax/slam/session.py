@@ -41,7 +41,7 @@ from udgs_jax.slam.mapping import map_step, refine_step, shutter_twist
 from udgs_jax.slam.new_keyframe import se3_log_jit, add_keyframe, keeps_scale, multiview_depth, resweep_keyframe
 from udgs_jax.slam.relocalise import relocalise, tracked_agreement
 from udgs_jax.slam.state import FrameData, SlamState, init_state
-from udgs_jax.slam.tracking import TrackInfo, render_view, track_step
+from udgs_jax.slam.tracking import TrackInfo, render_view, retrack_keyframes, track_step
 
 log = logging.getLogger("udgs_jax.slam.driver")
 
@@ -374,23 +374,40 @@ def carry_corrections(poses_c2w: np.ndarray, kf_frames, kf_before_c2w: np.ndarra
 
 
 def finish(ss: Session) -> SlamResult:
-    """The closing map refinement (``final_refine_iters``, timed as mapping) and the result.
+    """The closing: the map refinement (``final_refine_iters``, timed as mapping) between two
+    re-trackings of the keyframes (``final_retrack``, timed as tracking), and the result.
     ``ss`` itself is unchanged (a session can be finished, saved, or go on)."""
     if ss.n_frames == 0:
         raise SlamError("no frames")
     cfg, cam, state, host = ss.config, ss.camera, ss.state, ss.host
-    t0 = time.perf_counter()
     kf_before = np.asarray(state.kfs.poses, np.float64)
+    t_retrack = 0.0
+
+    def retrack(state):
+        nonlocal t_retrack
+        t = time.perf_counter()
+        state, _ = retrack_keyframes(state, cam, cfg)
+        jax.block_until_ready(state)
+        t_retrack += time.perf_counter() - t
+        return state
+
+    # final_retrack: the refinement starts from poses at the map's optimum, and ends there
+    if cfg.final_retrack:
+        state = retrack(state)
+    t0 = time.perf_counter()
     if cfg.final_refine_iters > 0:
         state, _ = refine_step(state, cfg.final_refine_iters, cam, cfg)
     jax.block_until_ready(state)
     t_refine = time.perf_counter() - t0
-    host = host.add_times(map=t_refine if cfg.final_refine_iters > 0 else 0.0, wall=t_refine)
+    if cfg.final_retrack:
+        state = retrack(state)
+    host = host.add_times(map=t_refine if cfg.final_refine_iters > 0 else 0.0, track=t_retrack,
+                          wall=t_refine + t_retrack)
     tracked = np.stack(host.tracked_c2w)
     poses = tracked.copy()
     kf_poses = np.asarray(state.kfs.poses, np.float64)
     nk = len(host.kf_frames)
-    if cfg.final_refine_iters > 0 and cfg.final_refine_poses and nk:
+    if ((cfg.final_refine_iters > 0 and cfg.final_refine_poses) or cfg.final_retrack) and nk:
         poses = carry_corrections(poses, host.kf_frames, np.stack([inv_pose(T) for T in kf_before[:nk]]),
                                   np.stack([inv_pose(T) for T in kf_poses[:nk]]))
     for slot, fi in enumerate(host.kf_frames):
@@ -404,6 +421,7 @@ def finish(ss: Session) -> SlamResult:
         "densified": host.densified,
         "time_track_s": host.time_track_s, "time_map_s": host.time_map_s, "time_host_s": host.time_host_s,
         "time_depth_s": host.time_depth_s, "time_refine_s": t_refine,  # the closing refinement (also in time_map_s)
+        "time_retrack_s": t_retrack,  # final_retrack (also in time_track_s)
         "mean_track_iters": host.n_track_iters / max(n - 1, 1), "diverged_frames": len(host.diverged),
         **{f"frames_{k}": v for k, v in counts.items()},
     }

@@ -31,11 +31,12 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
 
 from udgs_jax.compile_options import jit
 from udgs_jax.gaussians import activate
-from udgs_jax.geometry import Camera, make_pose, pose_inverse, quat_to_rotmat, retract, rotmat_to_quat, se3_log
+from udgs_jax.geometry import Camera, make_pose, pose_inverse, quat_to_rotmat, retract, rotmat_to_quat, se3_exp, se3_log
 from udgs_jax.slam.config import SlamConfig
 from udgs_jax.slam.losses import rgb_gradient_mask, robust_cost, robust_weights, tracking_loss, tracking_residuals
 from udgs_jax.slam.state import FrameData, SlamState
@@ -627,3 +628,43 @@ def render_view(gmap, T_cw, cam: Camera, rs_twist=None):
     """Full render of the map at ``T_cw`` (for evaluation, insertion and debugging);
     ``rs_twist``: as :func:`~udgs_jax.splatting.render`'s (a rolling-shutter frame)."""
     return render(*activate(gmap), cam, T_cw, rs_twist=rs_twist)
+
+
+def retrack_keyframes(state: SlamState, cam: Camera, cfg: SlamConfig) -> tuple[SlamState, int]:
+    """Every keyframe but the first (the gauge) tracked again against the current map;
+    returns ``(state with the new keyframe poses, keyframes re-tracked)``.
+
+    The closing's motion-only adjustment (``final_retrack``): the map has changed since a
+    keyframe was tracked (later keyframes' Gaussians, mapping, the closing refinement),
+    and the refinement's Adam steps on a pose stay near their rate however small its
+    gradient, so its poses end where the decaying rate froze them, not at the map's
+    optimum. Each keyframe is tracked by :func:`track_step`, the run's own tracker and
+    compiled program (the same shapes: no new compilation), with its stored image and
+    (aligned) depth, started from its pose: the previous-frame pose given to the tracker is
+    the keyframe's pose less its stored motion, so that the constant-velocity prediction is
+    the keyframe's pose and the rolling-shutter models see its motion (with
+    ``const_velocity`` off the start is one frame's motion back). The depth is already in the
+    map's scale, so the running depth alignment starts from 1. A keyframe whose tracking
+    fails its check (``TrackInfo.ok``) keeps its pose; only poses change. A host loop over
+    the keyframes: ``K`` calls of the compiled step.
+    """
+    kfs = state.kfs
+    used = np.asarray(kfs.used)
+    slots = np.flatnonzero(used)
+    if len(slots) < 2:
+        return state, 0
+    first = slots[np.argmin(np.asarray(kfs.frame_index)[slots])]
+    poses = kfs.poses
+    n = 0
+    for k in slots:
+        if k == first:
+            continue
+        V = se3_exp(kfs.motion[k])
+        start = state.replace(pose=pose_inverse(V) @ kfs.poses[k], velocity=V, exposure=kfs.exposure[k],
+                              depth_log_scale=jnp.zeros_like(state.depth_log_scale))
+        fd = FrameData(rgb=kfs.rgb[k].astype(jnp.float32) / 255.0, depth=kfs.depth[k],
+                       depth_valid=kfs.depth_valid[k], rgb_valid=kfs.rgb_valid[k])
+        _, info = track_step(start, fd, cam, cfg)
+        poses = poses.at[k].set(jnp.where(info.ok, info.pose, kfs.poses[k]))
+        n += 1
+    return state.replace(kfs=kfs.replace(poses=poses)), n
