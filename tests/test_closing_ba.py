@@ -96,8 +96,11 @@ def test_retrack_pulls_a_displaced_keyframe_to_the_map():
     # final_retrack: each keyframe but the first tracked again against the (here exact) map
     from udgs_jax.slam.tracking import retrack_keyframes
 
-    # full-resolution tracking: at 80x60 the half-resolution images blur the 2 cm Gaussians
-    cfg = SlamConfig(progress=False, depth_filter=False, track_scale=1.0)
+    # the run tracks at half resolution (track_scale 0.5), whose objective at 80x60 has its
+    # optimum 13 mm off the true pose on this map of 2 cm Gaussians: the re-tracking runs at
+    # full resolution, the map's own
+    cfg = SlamConfig(progress=False, depth_filter=False)
+    assert cfg.track_scale == 0.5
     st, true = _state(cfg, [0.006, -0.004, 0.004, 0.01, 0.0, -0.01])
     before = _centre_err(st.kfs.poses[2], true[2])
     out, n = retrack_keyframes(st, CAM, cfg)
@@ -114,7 +117,7 @@ def test_retrack_pulls_a_displaced_keyframe_to_the_map():
 def test_retrack_keeps_the_pose_of_a_keyframe_whose_tracking_fails():
     from udgs_jax.slam.tracking import retrack_keyframes
 
-    cfg = SlamConfig(progress=False, depth_filter=False, track_scale=1.0, max_track_loss=1e-9)  # every frame fails its check
+    cfg = SlamConfig(progress=False, depth_filter=False, max_track_loss=1e-9)  # every frame fails its check
     st, _ = _state(cfg, [0.006, -0.004, 0.004, 0.0, 0.0, 0.0])
     out, n = retrack_keyframes(st, CAM, cfg)
     assert n == 2

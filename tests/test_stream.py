@@ -55,7 +55,9 @@ def test_step_loop_is_run(frames, reference):
             assert info[k] >= 0.0
     assert infos[0]["keyframe"] and infos[0]["time_map_s"] > 0  # the first frame is mapped
     assert all(i["time_track_s"] > 0 for i in infos[1:])
-    assert res.stats["time_track_s"] == pytest.approx(sum(i["time_track_s"] for i in infos))
+    # the closing's re-tracking of the keyframes (final_retrack) is tracking time too
+    assert res.stats["time_retrack_s"] > 0
+    assert res.stats["time_track_s"] == pytest.approx(sum(i["time_track_s"] for i in infos) + res.stats["time_retrack_s"])
     assert res.stats["frames_ok"] == len(frames) and res.stats["frames_lost"] == 0
 
 

@@ -162,11 +162,13 @@ DOCS: dict[str, str] = {
     "then moves with the keyframes around it (its correction interpolated between the one before and the one after). "
     "Measured on fr3_teddy 200 frames: ATE 1.18 -> 0.97 cm and PSNR 23.4 -> 23.7 dB (map_fidelity.md section 4).",
     "final_retrack": "Before and after the closing refinement, every keyframe but the first is tracked again against "
-    "the map (the run's tracker, track_step, from the keyframe's pose; udgs_jax.slam.tracking.retrack_keyframes): a "
-    "motion-only adjustment that takes each pose to the map's optimum, where the refinement's Adam steps leave it where "
-    "the decaying rate froze it; other frames move with the keyframes around them, as with final_refine_poses. "
-    "Measured on fr3_teddy 200 frames (sensor depth): ATE SE(3) 0.75 -> 0.50 cm, Sim(3) 0.58 -> 0.50 cm, scale 1.0086 -> "
-    "0.9994, PSNR 24.91 -> 24.82 dB (experiments/results/tracking_gn.md section 13).",
+    "the map at full resolution (the run's tracker with track_scale 1; udgs_jax.slam.tracking.retrack_keyframes): a "
+    "motion-only adjustment that brings each keyframe to the map's optimum before the refinement starts from it, and "
+    "after it, where the refinement's decaying Adam steps left it; other frames move with the keyframes around them. "
+    "Measured from one checkpoint per sequence (experiments/results/tracking_gn.md section 13): fr3_teddy 200 frames "
+    "ATE SE(3) 0.748 -> 0.586 cm, Sim(3) 0.577 -> 0.510 cm, scale 1.0086 -> 1.0052, PSNR 24.91 -> 24.97 dB, at about 22 s "
+    "more per run on the AMD host; fr1_xyz, fr3_long_office and the synthetic room within 0.004 cm and +0.05-0.13 dB. "
+    "Re-tracked at track_scale 0.5 instead, the keyframes left the map's fit (1-3 dB lower keyframe PSNR on those three).",
     "lr_kf_pose_mult": "Window keyframe poses are refined at this times the tracking rates (MonoGS 0.5).",
     "optimize_kf_poses": "Refine the window keyframes' poses in mapping (the oldest stays fixed).",
     "isotropy_weight": "Weight of the isotropy regulariser mean|s - mean(s)|.",

@@ -631,22 +631,24 @@ def render_view(gmap, T_cw, cam: Camera, rs_twist=None):
 
 
 def retrack_keyframes(state: SlamState, cam: Camera, cfg: SlamConfig) -> tuple[SlamState, int]:
-    """Every keyframe but the first (the gauge) tracked again against the current map;
-    returns ``(state with the new keyframe poses, keyframes re-tracked)``.
+    """Every keyframe but the first (the gauge) tracked again against the current map, at
+    full resolution; returns ``(state with the new keyframe poses, keyframes re-tracked)``.
 
-    The closing's motion-only adjustment (``final_retrack``): the map has changed since a
-    keyframe was tracked (later keyframes' Gaussians, mapping, the closing refinement),
-    and the refinement's Adam steps on a pose stay near their rate however small its
-    gradient, so its poses end where the decaying rate froze them, not at the map's
-    optimum. Each keyframe is tracked by :func:`track_step`, the run's own tracker and
-    compiled program (the same shapes: no new compilation), with its stored image and
-    (aligned) depth, started from its pose: the previous-frame pose given to the tracker is
-    the keyframe's pose less its stored motion, so that the constant-velocity prediction is
-    the keyframe's pose and the rolling-shutter models see its motion (with
-    ``const_velocity`` off the start is one frame's motion back). The depth is already in the
-    map's scale, so the running depth alignment starts from 1. A keyframe whose tracking
-    fails its check (``TrackInfo.ok``) keeps its pose; only poses change. A host loop over
-    the keyframes: ``K`` calls of the compiled step.
+    The closing's motion-only adjustment (``final_retrack``). The map has changed since a
+    keyframe was tracked (later keyframes' Gaussians, mapping), and the tracker saw it at
+    ``track_scale``: the reduced-resolution objective has its own optimum where the map's
+    Gaussians are smaller than its pixels, while mapping and the closing refinement fit the
+    map at full resolution. Re-tracked at the reduced resolution instead, the keyframes
+    moved away from the map's fit (keyframe PSNR 1-3 dB lower on fr1_xyz, fr3_long_office
+    and the synthetic room; experiments/results/tracking_gn.md section 13), so this runs
+    :func:`track_step` with ``track_scale = 1`` (a second compiled program, once per run).
+    Each keyframe is tracked with its stored image and (aligned) depth, started from its
+    pose: the previous-frame pose given to the tracker is the keyframe's pose less its
+    stored motion, so that the constant-velocity prediction is the keyframe's pose and the
+    rolling-shutter models see its motion (with ``const_velocity`` off the start is one
+    frame's motion back). The depth is already in the map's scale, so the running depth
+    alignment starts from 1. A keyframe whose tracking fails its check (``TrackInfo.ok``)
+    keeps its pose; only poses change. A host loop: one compiled call per keyframe.
     """
     kfs = state.kfs
     used = np.asarray(kfs.used)
@@ -654,6 +656,7 @@ def retrack_keyframes(state: SlamState, cam: Camera, cfg: SlamConfig) -> tuple[S
     if len(slots) < 2:
         return state, 0
     first = slots[np.argmin(np.asarray(kfs.frame_index)[slots])]
+    full = cfg.replace(track_scale=1.0)
     poses = kfs.poses
     n = 0
     for k in slots:
@@ -664,7 +667,7 @@ def retrack_keyframes(state: SlamState, cam: Camera, cfg: SlamConfig) -> tuple[S
                               depth_log_scale=jnp.zeros_like(state.depth_log_scale))
         fd = FrameData(rgb=kfs.rgb[k].astype(jnp.float32) / 255.0, depth=kfs.depth[k],
                        depth_valid=kfs.depth_valid[k], rgb_valid=kfs.rgb_valid[k])
-        _, info = track_step(start, fd, cam, cfg)
+        _, info = track_step(start, fd, cam, full)
         poses = poses.at[k].set(jnp.where(info.ok, info.pose, kfs.poses[k]))
         n += 1
     return state.replace(kfs=kfs.replace(poses=poses)), n
