@@ -630,7 +630,7 @@ def render_view(gmap, T_cw, cam: Camera, rs_twist=None):
     return render(*activate(gmap), cam, T_cw, rs_twist=rs_twist)
 
 
-def retrack_keyframes(state: SlamState, cam: Camera, cfg: SlamConfig) -> tuple[SlamState, int]:
+def retrack_keyframes(state: SlamState, cam: Camera, cfg: SlamConfig, track_scale: float = 1.0) -> tuple[SlamState, int]:
     """Every keyframe but the first (the gauge) tracked again against the current map, at
     full resolution; returns ``(state with the new keyframe poses, keyframes re-tracked)``.
 
@@ -641,7 +641,8 @@ def retrack_keyframes(state: SlamState, cam: Camera, cfg: SlamConfig) -> tuple[S
     map at full resolution. Re-tracked at the reduced resolution instead, the keyframes
     moved away from the map's fit (keyframe PSNR 1-3 dB lower on fr1_xyz, fr3_long_office
     and the synthetic room; experiments/results/tracking_gn.md section 13), so this runs
-    :func:`track_step` with ``track_scale = 1`` (a second compiled program, once per run).
+    :func:`track_step` with ``track_scale = 1`` (a second compiled program, once per run;
+    ``track_scale`` overrides it, for studies: experiments/closing_study.py).
     Each keyframe is tracked with its stored image and (aligned) depth, started from its
     pose: the previous-frame pose given to the tracker is the keyframe's pose less its
     stored motion, so that the constant-velocity prediction is the keyframe's pose and the
@@ -656,7 +657,7 @@ def retrack_keyframes(state: SlamState, cam: Camera, cfg: SlamConfig) -> tuple[S
     if len(slots) < 2:
         return state, 0
     first = slots[np.argmin(np.asarray(kfs.frame_index)[slots])]
-    full = cfg.replace(track_scale=1.0)
+    full = cfg.replace(track_scale=float(track_scale))
     poses = kfs.poses
     n = 0
     for k in slots:
