@@ -383,24 +383,27 @@ def finish(ss: Session) -> SlamResult:
     kf_before = np.asarray(state.kfs.poses, np.float64)
     t_retrack = 0.0
 
-    def retrack(state):
+    def retrack(state, when):
         nonlocal t_retrack
         t = time.perf_counter()
-        state, _ = retrack_keyframes(state, cam, cfg)
+        state, n = retrack_keyframes(state, cam, cfg)
         jax.block_until_ready(state)
         t_retrack += time.perf_counter() - t
+        log.info("closing: %d keyframes re-tracked %s the refinement (%.1f s)", n, when, time.perf_counter() - t)
         return state
 
     # final_retrack: the refinement starts from poses at the map's optimum, and ends there
     if cfg.final_retrack:
-        state = retrack(state)
+        state = retrack(state, "before")
     t0 = time.perf_counter()
     if cfg.final_refine_iters > 0:
         state, _ = refine_step(state, cfg.final_refine_iters, cam, cfg)
+        jax.block_until_ready(state)
+        log.info("closing: %d refinement iterations (%.1f s)", cfg.final_refine_iters, time.perf_counter() - t0)
     jax.block_until_ready(state)
     t_refine = time.perf_counter() - t0
     if cfg.final_retrack:
-        state = retrack(state)
+        state = retrack(state, "after")
     host = host.add_times(map=t_refine if cfg.final_refine_iters > 0 else 0.0, track=t_retrack,
                           wall=t_refine + t_retrack)
     tracked = np.stack(host.tracked_c2w)
