@@ -122,3 +122,13 @@ def test_retrack_keeps_the_pose_of_a_keyframe_whose_tracking_fails():
     out, n = retrack_keyframes(st, CAM, cfg)
     assert n == 2
     np.testing.assert_array_equal(np.asarray(out.kfs.poses), np.asarray(st.kfs.poses))
+
+
+def test_retrack_needs_gauss_newton():
+    # Adam's fixed steps would leave each re-tracked pose about a step from the optimum
+    from udgs_jax.slam.tracking import retrack_keyframes
+
+    cfg = SlamConfig(progress=False, depth_filter=False, track_method="adam")
+    st, _ = _state(cfg, [0.006, -0.004, 0.004, 0.0, 0.0, 0.0])
+    out, n = retrack_keyframes(st, CAM, cfg)
+    assert n == 0 and out is st

@@ -162,7 +162,8 @@ DOCS: dict[str, str] = {
     "then moves with the keyframes around it (its correction interpolated between the one before and the one after). "
     "Measured on fr3_teddy 200 frames: ATE 1.18 -> 0.97 cm and PSNR 23.4 -> 23.7 dB (map_fidelity.md section 4).",
     "final_retrack": "Before and after the closing refinement, every keyframe but the first is tracked again against "
-    "the map at full resolution (the run's tracker with track_scale 1; udgs_jax.slam.tracking.retrack_keyframes): a "
+    "the map at full resolution (the run's Gauss-Newton tracker with track_scale 1; nothing with track_method 'adam'; "
+    "udgs_jax.slam.tracking.retrack_keyframes): a "
     "motion-only adjustment that brings each keyframe to the map's optimum before the refinement starts from it, and "
     "after it, where the refinement's decaying Adam steps left it; other frames move with the keyframes around them. "
     "Measured from one checkpoint per sequence (experiments/results/tracking_gn.md section 13): fr3_teddy 200 frames "

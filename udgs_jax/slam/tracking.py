@@ -650,11 +650,16 @@ def retrack_keyframes(state: SlamState, cam: Camera, cfg: SlamConfig, track_scal
     frame's motion back). The depth is already in the map's scale, so the running depth
     alignment starts from 1. A keyframe whose tracking fails its check (``TrackInfo.ok``)
     keeps its pose; only poses change. A host loop: one compiled call per keyframe.
+
+    Gauss-Newton tracking only (``track_method='gn'``; otherwise nothing is re-tracked and 0
+    returned): Adam's fixed steps end a pose within about a step of the optimum, which is
+    the imprecision this is meant to take out (on tests/test_prior_robust.py's jittering
+    prior, tracked by Adam, re-tracking took the ATE from below 1 cm to 1.01 cm).
     """
     kfs = state.kfs
     used = np.asarray(kfs.used)
     slots = np.flatnonzero(used)
-    if len(slots) < 2:
+    if len(slots) < 2 or cfg.track_method != "gn":
         return state, 0
     first = slots[np.argmin(np.asarray(kfs.frame_index)[slots])]
     full = cfg.replace(track_scale=float(track_scale))
