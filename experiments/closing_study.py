@@ -69,9 +69,9 @@ def main(argv=None) -> int:
     import jax
 
     from udgs_jax.data.dataset import open_dataset
-    from udgs_jax.slam import session as S
     from udgs_jax.slam.checkpoint import load_checkpoint
     from udgs_jax.slam.mapping import refine_step
+    from udgs_jax.slam.session import closed_result
     from udgs_jax.slam.tracking import retrack_keyframes
 
     try:
@@ -92,8 +92,7 @@ def main(argv=None) -> int:
     seq = open_dataset(seq_name, None, scale=float(cmd[cmd.index("--scale") + 1]) if "--scale" in cmd else 0.5,
                        max_frames=ss.n_frames)
     cam, state = ss.camera, ss.state
-    nk = len(ss.host.kf_frames)
-    kf_before = np.asarray(state.kfs.poses, np.float64)[:nk]
+    kf_before = np.asarray(state.kfs.poses, np.float64)
     times = []
     for name, arg in plan:
         t0 = time.perf_counter()
@@ -106,13 +105,8 @@ def main(argv=None) -> int:
         print(f"{name}:{arg:g} {times[-1]['s']:.1f} s", flush=True)
     # the result as finish builds it: the keyframes at their new poses, every other frame
     # with the corrections of the keyframes around it
-    res = S.finish(ss.replace(state=state, config=cfg.replace(final_refine_iters=0, final_retrack=False)))
-    kf_after = np.asarray(state.kfs.poses, np.float64)[:nk]
-    poses = S.carry_corrections(np.stack(ss.host.tracked_c2w), ss.host.kf_frames,
-                                np.stack([S.inv_pose(T) for T in kf_before]), np.stack([S.inv_pose(T) for T in kf_after]))
-    for slot, fi in enumerate(ss.host.kf_frames):
-        poses[fi] = S.inv_pose(kf_after[slot])
-    res.poses_c2w = poses
+    t_of = lambda kind: sum(t["s"] for t in times if t["step"].startswith(kind))  # noqa: E731
+    res = closed_result(ss.replace(config=cfg), state, kf_before, True, t_of("ba"), t_of("rt"))
     out.mkdir(parents=True, exist_ok=True)
     m = evaluate(res, seq, out)
     m.update(plan=args.plan, steps=times, closing_s=sum(t["s"] for t in times), checkpoint=str(ck),

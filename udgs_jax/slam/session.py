@@ -379,7 +379,7 @@ def finish(ss: Session) -> SlamResult:
     ``ss`` itself is unchanged (a session can be finished, saved, or go on)."""
     if ss.n_frames == 0:
         raise SlamError("no frames")
-    cfg, cam, state, host = ss.config, ss.camera, ss.state, ss.host
+    cfg, cam, state = ss.config, ss.camera, ss.state
     kf_before = np.asarray(state.kfs.poses, np.float64)
     t_retrack = 0.0
 
@@ -398,19 +398,32 @@ def finish(ss: Session) -> SlamResult:
     t0 = time.perf_counter()
     if cfg.final_refine_iters > 0:
         state, _ = refine_step(state, cfg.final_refine_iters, cam, cfg)
-        jax.block_until_ready(state)
-        log.info("closing: %d refinement iterations (%.1f s)", cfg.final_refine_iters, time.perf_counter() - t0)
     jax.block_until_ready(state)
     t_refine = time.perf_counter() - t0
+    if cfg.final_refine_iters > 0:
+        log.info("closing: %d refinement iterations (%.1f s)", cfg.final_refine_iters, t_refine)
     if cfg.final_retrack:
         state = retrack(state, "after")
+    moved = (cfg.final_refine_iters > 0 and cfg.final_refine_poses) or cfg.final_retrack
+    return closed_result(ss, state, kf_before, moved, t_refine, t_retrack)
+
+
+def closed_result(ss: Session, state: SlamState, kf_before: np.ndarray, moved: bool, t_refine: float,
+                  t_retrack: float) -> SlamResult:
+    """The :class:`SlamResult` of session ``ss`` whose closing produced ``state``:
+    ``kf_before`` [K, 4, 4] the keyframe poses (T_cw) before the closing; ``moved``: the
+    closing moved them, so every other frame carries the corrections of the keyframes
+    around it (:func:`carry_corrections`); ``t_refine`` / ``t_retrack``: the closing's
+    times, added to mapping / tracking. :func:`finish`'s second half, also what
+    experiments/closing_study.py builds its results with."""
+    cfg, cam, host = ss.config, ss.camera, ss.host
     host = host.add_times(map=t_refine if cfg.final_refine_iters > 0 else 0.0, track=t_retrack,
                           wall=t_refine + t_retrack)
     tracked = np.stack(host.tracked_c2w)
     poses = tracked.copy()
     kf_poses = np.asarray(state.kfs.poses, np.float64)
     nk = len(host.kf_frames)
-    if ((cfg.final_refine_iters > 0 and cfg.final_refine_poses) or cfg.final_retrack) and nk:
+    if moved and nk:
         poses = carry_corrections(poses, host.kf_frames, np.stack([inv_pose(T) for T in kf_before[:nk]]),
                                   np.stack([inv_pose(T) for T in kf_poses[:nk]]))
     for slot, fi in enumerate(host.kf_frames):
