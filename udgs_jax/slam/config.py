@@ -167,8 +167,8 @@ DOCS: dict[str, str] = {
     "motion-only adjustment that brings each keyframe to the map's optimum before the refinement starts from it, and "
     "after it, where the refinement's decaying Adam steps left it; other frames move with the keyframes around them. "
     "Measured from one checkpoint per sequence (experiments/results/tracking_gn.md section 13): fr3_teddy 200 frames "
-    "ATE SE(3) 0.748 -> 0.586 cm, Sim(3) 0.577 -> 0.510 cm, scale 1.0086 -> 1.0052, PSNR 24.91 -> 24.97 dB, at about 22 s "
-    "more per run on the AMD host; fr1_xyz, fr3_long_office and the synthetic room at most 0.004 cm worse (the room "
+    "ATE SE(3) 0.748 -> 0.586 cm, Sim(3) 0.577 -> 0.510 cm, scale 1.0086 -> 1.0052, PSNR 24.91 -> 24.97 dB, at about 21 s "
+    "more per run on the AMD host (20.8 s in a full run); fr1_xyz, fr3_long_office and the synthetic room at most 0.004 cm worse (the room "
     "0.017 cm better) and +0.05-0.14 dB. "
     "Re-tracked at track_scale 0.5 instead, the keyframes left the map's fit (1-3 dB lower keyframe PSNR on those three).",
     "lr_kf_pose_mult": "Window keyframe poses are refined at this times the tracking rates (MonoGS 0.5).",
