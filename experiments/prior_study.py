@@ -16,8 +16,9 @@ udgs_jax/depth/simulate.py: sensor depth degraded, a study tool, **never a netwo
 result**; labelled "(simulated)" in the table and the plot); ``fastdepth``; or any other
 ``--depth`` text of experiments.tum (``sim:preset=fastdepth``, ``unidepth:PATH``). With
 ``--seeds N`` each ``sim:X`` level runs with seeds 0 .. N-1 (other draws of the same error
-mix; one SLAM run is one sample of a chaotic system, and on fr3_teddy two seeds of the 0.08
-prior have given 0.98x and 2.0x the sensor run's ATE), and a second table gives each level's
+mix; one SLAM run is one sample of a chaotic system, and on fr3_teddy three seeds of the
+0.08 prior gave 1.07x, 2.0x and 2.7x the sensor run's ATE at e8e28cc: results/prior_study.md),
+and a second table gives each level's
 median and range over the seeds and the median's ratio to the sensor run. The x axis
 is the AbsRel that experiments.depth_eval measures for the level on the run's frames
 (sensor: 0), with the per-frame-scale-aligned AbsRel and the scale spread in the table.
