@@ -267,6 +267,103 @@ def test_tile_border_straddling(x64):
     assert (x1 - x0) >= 2 and (y1 - y0) >= 2
 
 
+def grazing_scene(seed: int, n: int, width: int, height: int, dtype, eps: float):
+    """Projected splats (elongated, rotated, opacities from 1 down to just above 1/255) whose
+    alpha = 1/255 contour passes through a pixel on a tile's border or corner with the tile
+    beyond the contour's tangent there: every other splat reaches alpha = (1 + eps)/255 at that
+    pixel and so enters that tile at (about) one pixel, the rest stop at (1 - eps)/255 just
+    outside it. Rectangles cover the 1/255 ellipse and up to two tiles more, so that many
+    (splat, tile) pairs reach no pixel. Returns means2d, conics, opacities, features, depths,
+    rects as the tile stage takes them."""
+    rng = np.random.default_rng(seed)
+    tiles_x, tiles_y = -(-width // 16), -(-height // 16)
+    means2d, conics = np.zeros((n, 2)), np.zeros((n, 3))
+    opacities = rng.choice([1.0, 0.995, 0.7, 0.3, 0.05, 0.01, 0.0045], n)
+    rects = np.zeros((n, 4), np.int32)
+    for i in range(n):
+        s1 = rng.uniform(0.6, 10.0)
+        s2 = s1 / rng.choice([1.0, rng.uniform(1, 4), rng.uniform(4, 15)])
+        th = rng.uniform(0, np.pi)
+        rot = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
+        cov = rot @ np.diag([s1 * s1, s2 * s2]) @ rot.T
+        conic = np.linalg.inv(cov)
+        # the pixel, and the outward normal of the contour there (towards the tile)
+        sx, sy = rng.choice([-1, 1], 2)
+        px = rng.integers(1, tiles_x) * 16 - (sx < 0)
+        py = rng.integers(1, tiles_y) * 16 - (sy < 0)
+        kind = i % 3
+        if kind == 0:  # a corner, the normal anywhere in the tile's quadrant
+            phi = rng.uniform(0, np.pi / 2)
+            normal = np.array([sx * np.cos(phi), sy * np.sin(phi)])
+        elif kind == 1:  # a vertical border
+            py = rng.integers(0, height)
+            normal = np.array([sx, 0.05 * rng.normal()])
+        else:  # a horizontal border
+            px = rng.integers(0, width)
+            normal = np.array([0.05 * rng.normal(), sy])
+        o = opacities[i]
+        q = 2 * np.log(255 * o / (1 + eps)) if i % 2 == 0 else 2 * np.log(255 * o * (1 + eps))
+        d = cov @ normal  # the contour's normal at the mean + d is conic d, i.e. `normal`
+        d *= np.sqrt(q / (d @ conic @ d))
+        means2d[i] = np.array([min(px, width - 1), min(py, height - 1)], float) - d
+        conics[i] = conic[0, 0], conic[0, 1], conic[1, 1]
+        r = np.sqrt(2 * np.log(255 * o) * np.linalg.eigvalsh(cov).max()) + 2 + 16 * rng.integers(0, 3)
+        lo, hi = np.floor((means2d[i] - r) / 16), np.floor((means2d[i] + r + 15) / 16)
+        rects[i] = np.clip([lo[0], lo[1], hi[0], hi[1]], 0, [tiles_x, tiles_y, tiles_x, tiles_y])
+    features = rng.uniform(0, 1, (n, 4))
+    depths = rng.uniform(1, 5, n)
+    return (*(jnp.asarray(a, dtype) for a in (means2d, conics, opacities, features, depths)), jnp.asarray(rects))
+
+
+@pytest.mark.parametrize("dtype", ["float32", "float64"])
+def test_tile_lists_keep_every_grazing_pair(dtype):
+    """The kernel lists a splat in a tile only where its alpha >= 1/255 ellipse can reach a
+    pixel of that tile (ffi/rasterize_cpu.cc, SplatTiles): on splats that reach a tile at a
+    border or corner pixel, just inside and just outside the 1/255 contour, values, pixel
+    counts, gradients and tangents are the dense reference's."""
+    x64 = dtype == "float64"
+    with jax.enable_x64(x64):
+        W, H = 83, 61  # partial tiles on both axes
+        args = grazing_scene(41, 300, W, H, getattr(np, dtype), 1e-9 if x64 else 1e-3)
+        a = rasterize(*args, W, H)
+        b = rasterize_reference(*args, W, H)
+        atol = 1e-12 if x64 else 2e-5
+        np.testing.assert_allclose(np.asarray(a.features), np.asarray(b.features), atol=atol)
+        np.testing.assert_allclose(np.asarray(a.alpha), np.asarray(b.alpha), atol=atol)
+        np.testing.assert_array_equal(np.asarray(a.n_touched), np.asarray(b.n_touched))
+        assert int(np.sum(np.asarray(a.n_touched) > 0)) > 250
+
+        rng = np.random.default_rng(3)
+        wf = jnp.asarray(rng.normal(size=(H, W, 4)), dtype)
+        wa = jnp.asarray(rng.normal(size=(H, W)), dtype)
+
+        def loss(renderer, m, c, o, f):
+            out = renderer(m, c, o, f, *args[4:], W, H)
+            return jnp.sum(out.features * wf) + jnp.sum(out.alpha * wa)
+
+        g = jax.jit(jax.grad(functools.partial(loss, rasterize), argnums=(0, 1, 2, 3)))(*args[:4])
+        gr = jax.jit(jax.grad(functools.partial(loss, rasterize_reference), argnums=(0, 1, 2, 3)))(*args[:4])
+        tangents = tuple(jnp.asarray(rng.normal(size=x.shape), dtype) for x in args[:4])
+
+        def images(renderer):
+            def f(*p):
+                out = renderer(*p, *args[4:], W, H)
+                return out.features, out.alpha
+            return jax.jit(lambda *t: jax.jvp(f, tuple(args[:4]), t)[1])(*tangents)
+
+        pairs = list(zip(("means2d", "conics", "opacities", "features"), g, gr))
+        pairs += list(zip(("d features", "d alpha"), images(rasterize), images(rasterize_reference)))
+        for name, x, y in pairs:
+            x, y = np.asarray(x, np.float64).ravel(), np.asarray(y, np.float64).ravel()
+            scale = float(np.abs(y).max())
+            assert scale > 0, name
+            if x64:
+                np.testing.assert_allclose(x, y, rtol=1e-7, atol=1e-9 * scale, err_msg=name)
+            else:
+                assert x @ y / (np.linalg.norm(x) * np.linalg.norm(y)) > 0.999, name
+                np.testing.assert_allclose(x, y, atol=2e-3 * scale, err_msg=name)
+
+
 def test_zero_opacity_and_flat_scales(x64):
     scene = list(random_scene(8, n=30))
     scene[4] = scene[4].copy()
