@@ -108,9 +108,7 @@ struct Scratch {
   std::vector<std::vector<unsigned char>> tile;  // per worker tile state (generic F, JVP)
   std::vector<unsigned char> flags;   // JVP: per Gaussian, whether its tangents are finite
   std::vector<int32_t> rects;         // tile lists: the cut rectangles in depth order
-  std::vector<unsigned char> sorted_drops;  // tile lists: the corner tiles each of those drops
   std::vector<int32_t> cuts;          // per Gaussian: its rectangle cut to its splat (SplatTiles)
-  std::vector<unsigned char> drops;   // per Gaussian: the corner tiles SplatTiles drops
 };
 
 class ScratchLease {
@@ -468,6 +466,93 @@ int64_t DepthOrder(int64_t n, const T* depths, const int32_t* rects, int tiles_x
   return m;
 }
 
+// Per-tile lists of Gaussian indices, each front to back (filled in depth order).
+// With `per_gaussian` (the backward), also where each Gaussian sits in them: its k-th
+// (in depth order) intersections, tiles in row-major order of its rectangle, are list
+// entries gslot[gstart[k] ...].
+struct TileLists {
+  const int64_t* offsets = nullptr;  // [tiles + 1]
+  const int32_t* ids = nullptr;      // [offsets[tiles]]
+  const int64_t* gstart = nullptr;   // [m + 1]
+  const int64_t* gslot = nullptr;    // [offsets[tiles]]
+  int64_t m = 0;                     // Gaussians in the order
+  int64_t size() const { return m ? gstart ? gstart[m] : -1 : 0; }
+};
+
+// Built in pieces of the depth order (each piece counts its entries per tile, then writes
+// them after the earlier pieces' entries of that tile), which gives the serial lists. The
+// tiles of each Gaussian are the rectangle of SplatTiles that PrepareSplats leaves in s.cuts.
+TileLists BuildTileLists(const int32_t* order, int64_t n, int tiles_x, int tiles_y, Scratch& s, bool per_gaussian,
+                         const Pool& pool = Pool()) {
+  TileLists lists;
+  const int64_t tiles = static_cast<int64_t>(tiles_x) * tiles_y;
+  int64_t m = 0;
+  while (m < n && order[m] >= 0) ++m;
+  const int64_t pm = Pieces(m, pool);
+  // Per piece and tile: the count, then where the piece's entries of that tile start.
+  int64_t* fill = Grow(s.fill, static_cast<size_t>(pm * tiles));
+  int64_t* offsets = Grow(s.offsets, tiles + 1);
+  std::vector<int64_t> area(pm + 1, 0);  // intersections per piece, then their prefix
+  // The rectangles in depth order, for the second pass: the reads by order are random.
+  Rect* sorted = reinterpret_cast<Rect*>(Grow(s.rects, 4 * m));
+  static_assert(sizeof(Rect) == 4 * sizeof(int32_t));
+  const int32_t* cuts = s.cuts.data();
+  pool.For(pm, [&](int, int64_t c) {
+    int64_t* cnt = fill + c * tiles;
+    std::fill(cnt, cnt + tiles, 0);
+    const auto [b, e] = PieceRange(m, pm, c);
+    constexpr int64_t kAhead = 16;
+    int64_t a = 0;
+    for (int64_t k = b; k < e; ++k) {
+      if (k + kAhead < e) __builtin_prefetch(cuts + 4 * static_cast<int64_t>(order[k + kAhead]));
+      Rect r;
+      std::memcpy(&r, cuts + 4 * static_cast<int64_t>(order[k]), sizeof(r));
+      sorted[k] = r;
+      a += r.area();
+      for (int ty = r.y0; ty < r.y1; ++ty)
+        for (int tx = r.x0; tx < r.x1; ++tx) ++cnt[static_cast<int64_t>(ty) * tiles_x + tx];
+    }
+    area[c + 1] = a;
+  });
+  int64_t total = 0;
+  for (int64_t t = 0; t < tiles; ++t) {
+    offsets[t] = total;
+    for (int64_t c = 0; c < pm; ++c) {
+      const int64_t k = fill[c * tiles + t];
+      fill[c * tiles + t] = total;
+      total += k;
+    }
+  }
+  offsets[tiles] = total;
+  for (int64_t c = 0; c < pm; ++c) area[c + 1] += area[c];
+  int32_t* ids = Grow(s.ids, total);
+  int64_t* gstart = per_gaussian ? Grow(s.gstart, m + 1) : nullptr;
+  int64_t* gslot = per_gaussian ? Grow(s.gslot, total) : nullptr;
+  pool.For(pm, [&](int, int64_t c) {
+    int64_t* at = fill + c * tiles;
+    const auto [b, e] = PieceRange(m, pm, c);
+    int64_t j = area[c];
+    for (int64_t k = b; k < e; ++k) {
+      const int32_t g = order[k];
+      const Rect r = sorted[k];
+      if (gstart) gstart[k] = j;
+      for (int ty = r.y0; ty < r.y1; ++ty)
+        for (int tx = r.x0; tx < r.x1; ++tx) {
+          const int64_t e2 = at[static_cast<int64_t>(ty) * tiles_x + tx]++;
+          ids[e2] = g;
+          if (gslot) gslot[j++] = e2;
+        }
+    }
+  });
+  if (gstart) gstart[m] = area[pm];
+  lists.offsets = offsets;
+  lists.ids = ids;
+  lists.gstart = gstart;
+  lists.gslot = gslot;
+  lists.m = m;
+  return lists;
+}
+
 // A projected Gaussian as the blending loop needs it.
 template <typename T>
 struct Splat {
@@ -530,222 +615,35 @@ inline Splat<T> ClipToTile(Splat<T> s, int x0, int y0, int x1, int y1) {
 }
 
 // ---------------------------------------------------------------------------------------
-// Tile lists from the splats' own pixels
+// Tile lists from the splats' pixel boxes
 //
-// A Gaussian enters the list of a tile of its (clamped) rectangle only where the passes can
-// give it a window there (BuildWindows below; a pixel outside every window has alpha < 1/255,
-// see WindowList). A pair without one is skipped by all three passes before it touches any
-// state (ClipToTile or BuildWindows finds nothing: it blends nothing, counts no pixel, does
-// not switch the backward or the JVP to their exact paths, and its gradient slot is zeros),
-// so leaving it out of the lists changes no output; only list positions move, which is what
-// the blend bound `last` holds, and the backward and the JVP build the same lists.
+// A Gaussian enters the list of a tile of its (clamped) rectangle only where its splat is
+// live and its pixel box (PrepareSplat's: outside it alpha < 1/255) meets the tile. Those are
+// exactly the pairs for which ClipToTile leaves the splat live, so every pair left out is one
+// that all three passes skipped before touching any state (it blended nothing, counted no
+// pixel, did not switch the backward or the JVP to their exact paths, and its gradient slot
+// was zeros): the outputs are those of the whole rectangles, bit for bit. Only list positions
+// move, which is what the blend bound `last` holds, and the backward and the JVP build the
+// same lists from the same splats. A splat that is not live (opacity below 1/255 or NaN,
+// conic not positive definite, non-finite mean) gets no tile at all.
 //
-//   - A splat that is not live (opacity below 1/255 or NaN, conic not positive definite,
-//     non-finite mean) is never evaluated: it gets no tile.
-//   - A live splat: the tiles of its pixel box (PrepareSplat's, which ClipToTile clips to
-//     each tile: outside it ClipToTile rejects the pair).
-//   - Of a box of at least 2 x 2 tiles, where a, b, c, o are finite and the magnitudes far
-//     from float overflow, the four corner tiles (nearly all the tiles of such boxes that
-//     the ellipse misses) only where the ellipse d^T conic d <= k2' reaches the tile's
-//     quadrant, widened by BuildWindows' 0.01 px in x (CornerCut).
-//
-// The margins make this a superset of the windows that BuildWindows computes in T (float or
-// double, with or without contracted multiply-adds). Its discriminant bb dy^2 - a (c dy^2 -
-// k2) is D = a k2 - det dy^2 up to at most about 6 eps (b^2 dy^2 + a c dy^2 + a k2) (eps =
-// 2^-24 in float); k2' = k2 + 4e-6 ((b^2 + a c) dymax^2 + a k2) / a (dymax bounds |dy| over
-// the box's rows) makes a k2' - det dy^2 larger than D by more than that, so a row that
-// BuildWindows finds (disc >= 0) has |dy| <= ey' and its span lies within the k2' ellipse's.
-// The other roundings (dy = py - my, the root, the division by a, the additions of mx and
-// 0.01) stay below 1e-5 (|mx| + Wt) px in x (Wt = 16 tiles_x; a span end further out than
-// that lies outside the image and is clamped to the box) and 1e-6 dymax px in y, which the
-// margins (1e-3 px plus those) cover. The arithmetic here is double.
+// A further cut of the box's corner tiles to the ellipse (experiments/results/bench_render.md,
+// 2026-12-24, sixth session) left 10-12 % fewer pairs but cost more instructions than it saved.
 
-typedef double f64x4 __attribute__((vector_size(32)));
-typedef int64_t i64x4 __attribute__((vector_size(32)));
-
-#ifndef UDGS_CORNER_TEST  // 0: cut to the pixel box only (for comparing, ffi/bench)
-#define UDGS_CORNER_TEST 1
-#endif
-constexpr bool kCornerTest = UDGS_CORNER_TEST;
-
-// The corner tiles of r (at least 2 x 2 tiles, within s's pixel box) that s's ellipse
-// misses, as bits: 1 (x0, y0), 2 (x1 - 1, y0), 4 (x0, y1 - 1), 8 (x1 - 1, y1 - 1); 0 where
-// the splat does not qualify for the test.
-//
-// A corner tile lies in the quadrant beyond its inner edges, e.g. x <= X, y <= Y for the
-// top left one. Mirrored into x' >= U, y' >= V (x' = -x, b' = -b there), the least value of
-// q = a x'^2 + 2 b' x' y' + c y'^2 over it is 0 where U, V <= 0 (the mean is in it), else the
-// least over the edges x' = U (if U > 0) and y' = V (if V > 0), at y' = max(-b' U / c, V)
-// and x' = max(-b' V / a, U): the segment from the minimiser to the mean leaves the quadrant
-// through such an edge, and q decreases along it. The tile is dropped where it exceeds k2'.
+// A Gaussian's tiles: its clamped rectangle r cut to its splat's pixel box.
 template <typename T>
-inline unsigned CornerCut(const Splat<T>& s, const Rect& r, int tiles_x) {
-  const double a = s.a, b = s.b, c = s.c, k2 = s.k2, mx = s.mx, my = s.my;
-  // a, b, c, o finite, and far from float overflow in BuildWindows' products (b^2 dy^2 and
-  // a c dy^2 below 1e31) and from denormals.
-  if (!(s.finite && a >= 1e-12 && c >= 1e-12 && a <= 1e8 && c <= 1e8 && std::fabs(my) <= 1e7)) return 0;
-  const double det = a * c - b * b;
-  if (!(det > 0)) return 0;
-  const double dymax = std::max(std::fabs(s.py0 - my), std::fabs(s.py1 - my)) + 1;
-  const double ia = 1 / a, ic = 1 / c;
-  const double k2p = k2 + 4e-6 * ((b * b * ia + c) * dymax * dymax + k2);
-  const double mu = 1e-3 + 1e-6 * dymax;
-  const double slack = 0.01 + 1e-3 + 1e-5 * (std::fabs(mx) + double(kTile) * tiles_x);
-  // The inner edges of the corner tiles (r is at least 2 x 2 tiles within the box, so these
-  // lie inside it), relative to the mean and mirrored.
-  const double ul = mx - (r.x0 * kTile + kTile - 1) - slack, ur = (r.x1 - 1) * kTile - slack - mx;
-  const double vt = my - (r.y0 * kTile + kTile - 1) - mu, vb = (r.y1 - 1) * kTile - mu - my;
-  const f64x4 U = {ul, ur, ul, ur}, V = {vt, vt, vb, vb};
-  const f64x4 bm = {b, -b, -b, b};  // b' (mirrored in x for the left tiles, in y for the top ones)
-  const f64x4 inf = {HUGE_VAL, HUGE_VAL, HUGE_VAL, HUGE_VAL}, zero = {};
-  f64x4 y = -bm * ic * U;
-  y = y > V ? y : V;
-  f64x4 x = -bm * ia * V;
-  x = x > U ? x : U;
-  const i64x4 pu = U > 0.0, pv = V > 0.0;
-  const f64x4 qu = pu ? (a * U + 2 * bm * y) * U + c * y * y : inf;
-  const f64x4 qv = pv ? (a * x + 2 * bm * V) * x + c * V * V : inf;
-  const f64x4 q = (pu | pv) ? (qu < qv ? qu : qv) : zero;
-  const i64x4 miss = q > k2p;
-#if defined(__AVX__)
-  return static_cast<unsigned>(_mm256_movemask_pd(reinterpret_cast<__m256d>(miss)));
-#else
-  return unsigned(miss[0] & 1) | unsigned(miss[1] & 2) | unsigned(miss[2] & 4) | unsigned(miss[3] & 8);
-#endif
-}
-
-// A Gaussian's tiles: its clamped rectangle r cut to its splat's pixel box, less the corner
-// tiles CornerCut drops (*drop). s.finite must still be PrepareSplat's (a, b, c, o finite), so
-// that every pass cuts alike.
-template <typename T>
-inline Rect SplatTiles(const Splat<T>& s, Rect r, int tiles_x, unsigned* drop) {
-  *drop = 0;
+inline Rect SplatTiles(const Splat<T>& s, Rect r) {
+  static_assert(kTile == 16);
   if (r.empty() || !s.live) return Rect{0, 0, 0, 0};
-  // The box lies in the image (non-negative pixels).
+  // The box lies in the image (no negative pixels).
   r.x0 = std::max(r.x0, s.px0 >> 4);
   r.x1 = std::min(r.x1, (s.px1 >> 4) + 1);
   r.y0 = std::max(r.y0, s.py0 >> 4);
   r.y1 = std::min(r.y1, (s.py1 >> 4) + 1);
-  static_assert(kTile == 16);
-  if (r.empty()) return Rect{0, 0, 0, 0};
-  if (kCornerTest && r.x1 - r.x0 >= 2 && r.y1 - r.y0 >= 2) *drop = CornerCut(s, r, tiles_x);
-  return r;
-}
-
-// The tile columns [*x0, *x1) of row ty of r, less its dropped corners.
-inline void RowTiles(const Rect& r, unsigned drop, int ty, int* x0, int* x1) {
-  const int d = static_cast<int>(ty == r.y0 ? drop : ty == r.y1 - 1 ? drop >> 2 : 0);
-  *x0 = r.x0 + (d & 1);
-  *x1 = r.x1 - ((d >> 1) & 1);
+  return r.empty() ? Rect{0, 0, 0, 0} : r;
 }
 
 #define UDGS_TILE_LISTS_FROM_SPLATS 1  // PrepareSplats cuts the rectangles (ffi/bench/harness.cc)
-
-
-// Per-tile lists of Gaussian indices, each front to back (filled in depth order).
-// With `per_gaussian` (the backward), also where each Gaussian sits in them: its k-th
-// (in depth order) intersections, tiles in row-major order of its rectangle, are list
-// entries gslot[gstart[k] ...].
-struct TileLists {
-  const int64_t* offsets = nullptr;  // [tiles + 1]
-  const int32_t* ids = nullptr;      // [offsets[tiles]]
-  const int64_t* gstart = nullptr;   // [m + 1]
-  const int64_t* gslot = nullptr;    // [offsets[tiles]]
-  int64_t m = 0;                     // Gaussians in the order
-  int64_t size() const { return m ? gstart ? gstart[m] : -1 : 0; }
-};
-
-// Built in pieces of the depth order (each piece counts its entries per tile, then writes
-// them after the earlier pieces' entries of that tile), which gives the serial lists. The
-// tiles of each Gaussian are those of SplatTiles, which PrepareSplats leaves in s.cuts
-// (rectangles, [n][4]) and s.drops (dropped corners, [n]).
-TileLists BuildTileLists(const int32_t* order, int64_t n, int tiles_x, int tiles_y, Scratch& s, bool per_gaussian,
-                         const Pool& pool = Pool()) {
-  TileLists lists;
-  const int64_t tiles = static_cast<int64_t>(tiles_x) * tiles_y;
-  int64_t m = 0;
-  while (m < n && order[m] >= 0) ++m;
-  const int64_t pm = Pieces(m, pool);
-  // Per piece and tile: the count, then where the piece's entries of that tile start.
-  int64_t* fill = Grow(s.fill, static_cast<size_t>(pm * tiles));
-  int64_t* offsets = Grow(s.offsets, tiles + 1);
-  std::vector<int64_t> area(pm + 1, 0);  // intersections per piece, then their prefix
-  // The cut rectangles and their dropped corners in depth order, for the second pass: the
-  // reads by order are random.
-  Rect* sorted = reinterpret_cast<Rect*>(Grow(s.rects, 4 * m));
-  static_assert(sizeof(Rect) == 4 * sizeof(int32_t));
-  unsigned char* dropped = Grow(s.sorted_drops, m);
-  const int32_t* cuts = s.cuts.data();
-  const unsigned char* drops = s.drops.data();
-  pool.For(pm, [&](int, int64_t c) {
-    int64_t* cnt = fill + c * tiles;
-    std::fill(cnt, cnt + tiles, 0);
-    const auto [b, e] = PieceRange(m, pm, c);
-    constexpr int64_t kAhead = 16;
-    int64_t a = 0;
-    for (int64_t k = b; k < e; ++k) {
-      if (k + kAhead < e) __builtin_prefetch(cuts + 4 * static_cast<int64_t>(order[k + kAhead]));
-      const int64_t g = order[k];
-      Rect r;
-      std::memcpy(&r, cuts + 4 * g, sizeof(r));
-      sorted[k] = r;
-      const unsigned drop = kCornerTest ? (dropped[k] = drops[g]) : 0;
-      a += r.area() - __builtin_popcount(drop);
-      if (!drop) {
-        for (int ty = r.y0; ty < r.y1; ++ty)
-          for (int tx = r.x0; tx < r.x1; ++tx) ++cnt[static_cast<int64_t>(ty) * tiles_x + tx];
-        continue;
-      }
-      for (int ty = r.y0; ty < r.y1; ++ty) {
-        int x0, x1;
-        RowTiles(r, drop, ty, &x0, &x1);
-        for (int tx = x0; tx < x1; ++tx) ++cnt[static_cast<int64_t>(ty) * tiles_x + tx];
-      }
-    }
-    area[c + 1] = a;
-  });
-  int64_t total = 0;
-  for (int64_t t = 0; t < tiles; ++t) {
-    offsets[t] = total;
-    for (int64_t c = 0; c < pm; ++c) {
-      const int64_t k = fill[c * tiles + t];
-      fill[c * tiles + t] = total;
-      total += k;
-    }
-  }
-  offsets[tiles] = total;
-  for (int64_t c = 0; c < pm; ++c) area[c + 1] += area[c];
-  int32_t* ids = Grow(s.ids, total);
-  int64_t* gstart = per_gaussian ? Grow(s.gstart, m + 1) : nullptr;
-  int64_t* gslot = per_gaussian ? Grow(s.gslot, total) : nullptr;
-  pool.For(pm, [&](int, int64_t c) {
-    int64_t* at = fill + c * tiles;
-    const auto [b, e] = PieceRange(m, pm, c);
-    int64_t j = area[c];
-    for (int64_t k = b; k < e; ++k) {
-      const int32_t g = order[k];
-      const Rect r = sorted[k];
-      if (gstart) gstart[k] = j;
-      const unsigned drop = kCornerTest ? dropped[k] : 0;
-      for (int ty = r.y0; ty < r.y1; ++ty) {
-        int x0 = r.x0, x1 = r.x1;
-        if (drop) RowTiles(r, drop, ty, &x0, &x1);
-        for (int tx = x0; tx < x1; ++tx) {
-          const int64_t e2 = at[static_cast<int64_t>(ty) * tiles_x + tx]++;
-          ids[e2] = g;
-          if (gslot) gslot[j++] = e2;
-        }
-      }
-    }
-  });
-  if (gstart) gstart[m] = area[pm];
-  lists.offsets = offsets;
-  lists.ids = ids;
-  lists.gstart = gstart;
-  lists.gslot = gslot;
-  lists.m = m;
-  return lists;
-}
 
 template <typename T>
 inline bool AllFinite(const T* v, int64_t count) {
@@ -766,7 +664,7 @@ inline bool AllFinite(const T* v, int64_t count) {
 #define UDGS_PREPARE_SPLATS_BY_RECTS 1  // this signature, for ffi/bench/harness.cc
 // The splats of (at least) the Gaussians in the tile lists: all those that touch a tile,
 // in index order (sequential reads and writes; the depth order is random in memory), and
-// their tiles for BuildTileLists (SplatTiles, into scratch.cuts and scratch.drops).
+// their tiles for BuildTileLists (SplatTiles, into scratch.cuts).
 // With `feats`, .finite also says that the Gaussian's features are finite.
 template <typename T>
 Splat<T>* PrepareSplats(int64_t n, const T* means2d, const T* conics, const T* opac, const int32_t* rects, int W,
@@ -776,17 +674,14 @@ Splat<T>* PrepareSplats(int64_t n, const T* means2d, const T* conics, const T* o
   Splat<T>* splats = reinterpret_cast<Splat<T>*>((reinterpret_cast<uintptr_t>(raw) + 63) & ~uintptr_t(63));
   const int tiles_x = (W + kTile - 1) / kTile, tiles_y = (H + kTile - 1) / kTile;
   int32_t* cuts = Grow(scratch.cuts, 4 * n);
-  unsigned char* drops = Grow(scratch.drops, n);
   const int64_t chunk = 8192;
   pool.For((n + chunk - 1) / chunk, [&](int, int64_t c) {
     for (int64_t g = c * chunk; g < std::min(n, (c + 1) * chunk); ++g) {
       const Rect r = ClampedRect(rects, g, tiles_x, tiles_y);
       if (r.empty()) continue;
       Splat<T>& s = splats[g] = PrepareSplat(means2d, conics, opac, g, W, H);
-      unsigned drop;
-      const Rect cut = SplatTiles(s, r, tiles_x, &drop);  // before .finite takes in the features
+      const Rect cut = SplatTiles(s, r);
       std::memcpy(cuts + 4 * g, &cut, sizeof(cut));
-      drops[g] = static_cast<unsigned char>(drop);
       if (feats) s.finite = s.finite && AllFinite(feats + g * F, F);
     }
   });
