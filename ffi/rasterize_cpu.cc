@@ -107,8 +107,7 @@ struct Scratch {
   std::vector<unsigned char> slots;   // backward: T[intersections][6 + F]; JVP: T[n][K][6 + F]
   std::vector<std::vector<unsigned char>> tile;  // per worker tile state (generic F, JVP)
   std::vector<unsigned char> flags;   // JVP: per Gaussian, whether its tangents are finite
-  std::vector<int32_t> rects;         // tile lists: the cut rectangles in depth order
-  std::vector<int32_t> cuts;          // per Gaussian: its rectangle cut to its splat (SplatTiles)
+  std::vector<int32_t> rects;         // tile lists: the clamped rectangles in depth order
 };
 
 class ScratchLease {
@@ -480,10 +479,9 @@ struct TileLists {
 };
 
 // Built in pieces of the depth order (each piece counts its entries per tile, then writes
-// them after the earlier pieces' entries of that tile), which gives the serial lists. The
-// tiles of each Gaussian are the rectangle of SplatTiles that PrepareSplats leaves in s.cuts.
-TileLists BuildTileLists(const int32_t* order, int64_t n, int tiles_x, int tiles_y, Scratch& s, bool per_gaussian,
-                         const Pool& pool = Pool()) {
+// them after the earlier pieces' entries of that tile), which gives the serial lists.
+TileLists BuildTileLists(const int32_t* order, int64_t n, const int32_t* rects, int tiles_x, int tiles_y,
+                         Scratch& s, bool per_gaussian, const Pool& pool = Pool()) {
   TileLists lists;
   const int64_t tiles = static_cast<int64_t>(tiles_x) * tiles_y;
   int64_t m = 0;
@@ -496,7 +494,6 @@ TileLists BuildTileLists(const int32_t* order, int64_t n, int tiles_x, int tiles
   // The rectangles in depth order, for the second pass: the reads by order are random.
   Rect* sorted = reinterpret_cast<Rect*>(Grow(s.rects, 4 * m));
   static_assert(sizeof(Rect) == 4 * sizeof(int32_t));
-  const int32_t* cuts = s.cuts.data();
   pool.For(pm, [&](int, int64_t c) {
     int64_t* cnt = fill + c * tiles;
     std::fill(cnt, cnt + tiles, 0);
@@ -504,10 +501,8 @@ TileLists BuildTileLists(const int32_t* order, int64_t n, int tiles_x, int tiles
     constexpr int64_t kAhead = 16;
     int64_t a = 0;
     for (int64_t k = b; k < e; ++k) {
-      if (k + kAhead < e) __builtin_prefetch(cuts + 4 * static_cast<int64_t>(order[k + kAhead]));
-      Rect r;
-      std::memcpy(&r, cuts + 4 * static_cast<int64_t>(order[k]), sizeof(r));
-      sorted[k] = r;
+      if (k + kAhead < e) __builtin_prefetch(rects + 4 * static_cast<int64_t>(order[k + kAhead]));
+      const Rect r = sorted[k] = ClampedRect(rects, order[k], tiles_x, tiles_y);
       a += r.area();
       for (int ty = r.y0; ty < r.y1; ++ty)
         for (int tx = r.x0; tx < r.x1; ++tx) ++cnt[static_cast<int64_t>(ty) * tiles_x + tx];
@@ -614,37 +609,6 @@ inline Splat<T> ClipToTile(Splat<T> s, int x0, int y0, int x1, int y1) {
   return s;
 }
 
-// ---------------------------------------------------------------------------------------
-// Tile lists from the splats' pixel boxes
-//
-// A Gaussian enters the list of a tile of its (clamped) rectangle only where its splat is
-// live and its pixel box (PrepareSplat's: outside it alpha < 1/255) meets the tile. Those are
-// exactly the pairs for which ClipToTile leaves the splat live, so every pair left out is one
-// that all three passes skipped before touching any state (it blended nothing, counted no
-// pixel, did not switch the backward or the JVP to their exact paths, and its gradient slot
-// was zeros): the outputs are those of the whole rectangles, bit for bit. Only list positions
-// move, which is what the blend bound `last` holds, and the backward and the JVP build the
-// same lists from the same splats. A splat that is not live (opacity below 1/255 or NaN,
-// conic not positive definite, non-finite mean) gets no tile at all.
-//
-// A further cut of the box's corner tiles to the ellipse (experiments/results/bench_render.md,
-// 2026-12-24, sixth session) left 10-12 % fewer pairs but cost more instructions than it saved.
-
-// A Gaussian's tiles: its clamped rectangle r cut to its splat's pixel box.
-template <typename T>
-inline Rect SplatTiles(const Splat<T>& s, Rect r) {
-  static_assert(kTile == 16);
-  if (r.empty() || !s.live) return Rect{0, 0, 0, 0};
-  // The box lies in the image (no negative pixels).
-  r.x0 = std::max(r.x0, s.px0 >> 4);
-  r.x1 = std::min(r.x1, (s.px1 >> 4) + 1);
-  r.y0 = std::max(r.y0, s.py0 >> 4);
-  r.y1 = std::min(r.y1, (s.py1 >> 4) + 1);
-  return r.empty() ? Rect{0, 0, 0, 0} : r;
-}
-
-#define UDGS_TILE_LISTS_FROM_SPLATS 1  // PrepareSplats cuts the rectangles (ffi/bench/harness.cc)
-
 template <typename T>
 inline bool AllFinite(const T* v, int64_t count) {
   // By the bits, so that it vectorises: finite iff |v| < inf as integers.
@@ -663,8 +627,7 @@ inline bool AllFinite(const T* v, int64_t count) {
 
 #define UDGS_PREPARE_SPLATS_BY_RECTS 1  // this signature, for ffi/bench/harness.cc
 // The splats of (at least) the Gaussians in the tile lists: all those that touch a tile,
-// in index order (sequential reads and writes; the depth order is random in memory), and
-// their tiles for BuildTileLists (SplatTiles, into scratch.cuts).
+// in index order (sequential reads and writes; the depth order is random in memory).
 // With `feats`, .finite also says that the Gaussian's features are finite.
 template <typename T>
 Splat<T>* PrepareSplats(int64_t n, const T* means2d, const T* conics, const T* opac, const int32_t* rects, int W,
@@ -673,16 +636,12 @@ Splat<T>* PrepareSplats(int64_t n, const T* means2d, const T* conics, const T* o
   unsigned char* raw = Grow(scratch.splats, n * sizeof(Splat<T>) + 64);
   Splat<T>* splats = reinterpret_cast<Splat<T>*>((reinterpret_cast<uintptr_t>(raw) + 63) & ~uintptr_t(63));
   const int tiles_x = (W + kTile - 1) / kTile, tiles_y = (H + kTile - 1) / kTile;
-  int32_t* cuts = Grow(scratch.cuts, 4 * n);
   const int64_t chunk = 8192;
   pool.For((n + chunk - 1) / chunk, [&](int, int64_t c) {
     for (int64_t g = c * chunk; g < std::min(n, (c + 1) * chunk); ++g) {
-      const Rect r = ClampedRect(rects, g, tiles_x, tiles_y);
-      if (r.empty()) continue;
-      Splat<T>& s = splats[g] = PrepareSplat(means2d, conics, opac, g, W, H);
-      const Rect cut = SplatTiles(s, r);
-      std::memcpy(cuts + 4 * g, &cut, sizeof(cut));
-      if (feats) s.finite = s.finite && AllFinite(feats + g * F, F);
+      if (ClampedRect(rects, g, tiles_x, tiles_y).empty()) continue;
+      splats[g] = PrepareSplat(means2d, conics, opac, g, W, H);
+      if (feats) splats[g].finite = splats[g].finite && AllFinite(feats + g * F, F);
     }
   });
   return splats;
@@ -831,8 +790,8 @@ void Forward(int64_t n, int64_t F_, int W, int H, const T* means2d, const T* con
   ScratchLease scratch;
   scratch->tile.resize(std::max<size_t>(scratch->tile.size(), pool.threads()));
   DepthOrder<T>(n, depths, rects, tiles_x, tiles_y, order, &*scratch, pool);
+  const TileLists lists = BuildTileLists(order, n, rects, tiles_x, tiles_y, *scratch, false, pool);
   const Splat<T>* splats = PrepareSplats(n, means2d, conics, opac, rects, W, H, *scratch, pool, feats, F);
-  const TileLists lists = BuildTileLists(order, n, tiles_x, tiles_y, *scratch, false, pool);
   std::fill(n_touched, n_touched + n, 0);
 
   const int64_t tiles = static_cast<int64_t>(tiles_x) * tiles_y;
@@ -975,8 +934,8 @@ void Backward(int64_t n, int64_t F_, int W, int H, const T* means2d, const T* co
   const int tiles_x = (W + kTile - 1) / kTile, tiles_y = (H + kTile - 1) / kTile;
   ScratchLease scratch;
   scratch->tile.resize(std::max<size_t>(scratch->tile.size(), pool.threads()));
+  const TileLists lists = BuildTileLists(order, n, rects, tiles_x, tiles_y, *scratch, true, pool);
   const Splat<T>* splats = PrepareSplats(n, means2d, conics, opac, rects, W, H, *scratch, pool, feats, F);
-  const TileLists lists = BuildTileLists(order, n, tiles_x, tiles_y, *scratch, true, pool);
   const int64_t tiles = static_cast<int64_t>(tiles_x) * tiles_y;
   const int64_t stride = 6 + F;  // mx, my, a, b, c, o, feats...
   T* slots = GrowAs<T>(scratch->slots, static_cast<size_t>(lists.offsets[tiles] * stride));
@@ -1173,8 +1132,8 @@ void Jvp(int64_t n, int64_t F_, int64_t K, int W, int H, const T* means2d, const
   const int tiles_x = (W + kTile - 1) / kTile, tiles_y = (H + kTile - 1) / kTile;
   ScratchLease scratch;
   scratch->tile.resize(std::max<size_t>(scratch->tile.size(), pool.threads()));
+  const TileLists lists = BuildTileLists(order, n, rects, tiles_x, tiles_y, *scratch, false, pool);
   const Splat<T>* splats = PrepareSplats(n, means2d, conics, opac, rects, W, H, *scratch, pool);
-  const TileLists lists = BuildTileLists(order, n, tiles_x, tiles_y, *scratch, false, pool);
 
   // Per Gaussian and tangent, d power as a polynomial in (dx, dy):
   //   d power = A dx^2 + B dy^2 + C dx dy + D dx + E dy,

@@ -23,9 +23,8 @@
 //      command-buffer (CUDA graph) compatible and is registered without that trait.
 //   4. duplication: entry k writes (tile id, Gaussian) for every tile of its rect, in depth
 //      order; a stable radix sort on the tile id alone (bits [0, ceil(log2 tiles))) then
-//      yields per-tile lists that are front to back, in the order of the CPU's
-//      BuildTileLists (which also leaves out the tiles outside each splat's pixel box; this
-//      kernel keeps them and finds alpha < 1/255 there). Tile ranges from the sorted keys.
+//      yields per-tile lists that are front to back, i.e. the same lists as the CPU's
+//      BuildTileLists. Tile ranges from the sorted keys.
 //   5. blending: one 16x16 thread block per tile, Gaussians staged through shared memory in
 //      batches of 256; every pixel of the tile is evaluated (the CPU's exact per-Gaussian
 //      pixel box is only a shortcut: outside it alpha < 1/255, so the image is the same).

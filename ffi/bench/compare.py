@@ -1,9 +1,6 @@
 """Compare the outputs of two kernels written by `harness SCENE dump OUT` on the same scene.
 
     python ffi/bench/compare.py SCENE.bin A.bin B.bin
-
-`last` (the blend bound) is a position in a tile's list: kernels whose lists differ (e.g. cut
-to the splats' pixels or not) give different bounds for the same blending.
 """
 import sys
 
@@ -21,15 +18,14 @@ def main():
     ra, rb = open(a, "rb"), open(b, "rb")
     for name, dt, cnt in layout:
         x, y = np.fromfile(ra, dt, cnt), np.fromfile(rb, dt, cnt)
-        bits = "bitwise equal" if x.tobytes() == y.tobytes() else "bits differ"
         if dt == np.int32:
-            print(f"{name:10s} mismatches {int((x != y).sum())} of {cnt}  ({bits})")
+            print(f"{name:10s} mismatches {int((x != y).sum())} of {cnt}")
             continue
         d = np.abs(x.astype(np.float64) - y)
         scale = np.abs(y).max()
         print(f"{name:10s} max|diff| {d.max():.3e}  max|ref| {scale:.3e}  rel {d.max() / scale:.3e}  "
               f"over 1e-4 rel {int((d > 1e-4 * scale).sum())}  "
-              f"nonfinite {int((~np.isfinite(x)).sum())}/{int((~np.isfinite(y)).sum())}  ({bits})")
+              f"nonfinite {int((~np.isfinite(x)).sum())}/{int((~np.isfinite(y)).sum())}")
 
 
 if __name__ == "__main__":

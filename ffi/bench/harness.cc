@@ -6,11 +6,10 @@
 //       -DKERNEL_SRC='"rasterize_cpu.cc"' ffi/bench/harness.cc -o /tmp/harness -lpthread
 //   (an older kernel, e.g. from `git show`: -I that folder and -DUDGS_OLD_KERNEL)
 //   python ffi/bench/dump_scene.py /tmp/scene.bin            # bench_render's 640x480, 50k scene
-//   UDGS_NUM_THREADS=1 valgrind --tool=callgrind /tmp/harness /tmp/scene.bin profile [nojvp]
-//   /tmp/harness /tmp/scene.bin time 20                      # wall-clock (and CPU time) medians
+//   UDGS_NUM_THREADS=1 valgrind --tool=callgrind /tmp/harness /tmp/scene.bin profile
+//   /tmp/harness /tmp/scene.bin time 20                      # wall-clock medians
 //   /tmp/harness /tmp/scene.bin phases 20                    # ... of sort, binning, splat set-up
 //   /tmp/harness /tmp/scene.bin dump /tmp/out.bin             # all outputs, for ffi/bench/compare.py
-//   /tmp/harness /tmp/scene.bin pairs                         # the tile lists vs every windowed pair
 //
 // "profile" runs each phase once between callgrind dumps (CALLGRIND_DUMP_STATS_AT), so that
 // `callgrind_annotate callgrind.out.PID.N` gives one instruction count per phase. The same
@@ -20,7 +19,6 @@
 #include <valgrind/callgrind.h>
 
 #include <chrono>
-#include <ctime>
 #include <cstdio>
 #include <cstdlib>
 #include <cstring>
@@ -58,26 +56,15 @@ double Median(std::vector<double> v) {
   return v[v.size() / 2];
 }
 
-double CpuMs() {  // CPU time of the process, all threads
-  timespec t;
-  clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &t);
-  return 1e3 * t.tv_sec + 1e-6 * t.tv_nsec;
-}
-
-// The median wall-clock milliseconds of `reps` calls of fn (and in *cpu, if given, the median
-// CPU milliseconds of the process over a call: on a shared machine the one less disturbed by
-// other work, for one thread).
+// The median wall-clock milliseconds of `reps` calls of fn.
 template <typename Fn>
-double MedianMs(int reps, Fn&& fn, double* cpu = nullptr) {
-  std::vector<double> ts, cs;
+double MedianMs(int reps, Fn&& fn) {
+  std::vector<double> ts;
   for (int r = 0; r < reps; ++r) {
-    const double c0 = CpuMs();
     auto t0 = std::chrono::steady_clock::now();
     fn();
     ts.push_back(std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
-    cs.push_back(CpuMs() - c0);
   }
-  if (cpu) *cpu = Median(cs);
   return Median(ts);
 }
 
@@ -134,14 +121,6 @@ int main(int argc, char** argv) {
     auto splats = udgs::PrepareSplats(n, means2d.data(), conics.data(), opac.data(), order.data(), W, H);
     CALLGRIND_DUMP_STATS_AT("prepare");
     printf("intersections %zu\n", lists.ids.size());
-#elif defined(UDGS_TILE_LISTS_FROM_SPLATS)  // rectangles cut to the splats' pixels in the set-up: it first
-    udgs::Scratch scratch;
-    udgs::PrepareSplats(n, means2d.data(), conics.data(), opac.data(), rects.data(), W, H, scratch, udgs::Pool(),
-                        feats.data(), F);
-    CALLGRIND_DUMP_STATS_AT("prepare");
-    auto lists = udgs::BuildTileLists(order.data(), n, tiles_x, tiles_y, scratch, false);
-    CALLGRIND_DUMP_STATS_AT("binning");
-    printf("intersections %ld\n", long(lists.offsets[tiles_x * tiles_y]));
 #else
     udgs::Scratch scratch;
     auto lists = udgs::BuildTileLists(order.data(), n, rects.data(), tiles_x, tiles_y, scratch, false);
@@ -159,7 +138,6 @@ int main(int argc, char** argv) {
     CALLGRIND_DUMP_STATS_AT("forward");
     backward();
     CALLGRIND_DUMP_STATS_AT("backward");
-    if (argc > 3 && std::string(argv[3]) == "nojvp") return 0;  // the quicker profile
     jvp();
     CALLGRIND_DUMP_STATS_AT("jvp");
   } else if (mode == "dump") {  // every output, raw, for comparing two kernels
@@ -177,68 +155,18 @@ int main(int argc, char** argv) {
     const double sort = med([&] {
       udgs::DepthOrder<float>(n, depths.data(), rects.data(), tiles_x, tiles_y, order2.data(), &scratch);
     });
-#ifdef UDGS_TILE_LISTS_FROM_SPLATS  // the rectangles' cut is part of the set-up
-    udgs::PrepareSplats(n, means2d.data(), conics.data(), opac.data(), rects.data(), W, H, scratch, udgs::Pool(),
-                        feats.data(), F);
-    const double bin = med([&] {
-      udgs::BuildTileLists(order.data(), n, tiles_x, tiles_y, scratch, false);
-    });
-    const double bin_g = med([&] {
-      udgs::BuildTileLists(order.data(), n, tiles_x, tiles_y, scratch, true);
-    });
-#else
     const double bin = med([&] { udgs::BuildTileLists(order.data(), n, rects.data(), tiles_x, tiles_y, scratch, false); });
     const double bin_g = med([&] { udgs::BuildTileLists(order.data(), n, rects.data(), tiles_x, tiles_y, scratch, true); });
-#endif
     const double prep = med([&] {
       udgs::PrepareSplats(n, means2d.data(), conics.data(), opac.data(), rects.data(), W, H, scratch, udgs::Pool(),
                           feats.data(), F);
     });
     printf("sort %.3f ms  binning %.3f ms  binning+slots %.3f ms  prepare %.3f ms\n", sort, bin, bin_g, prep);
-#ifdef UDGS_TILE_LISTS_FROM_SPLATS
-  } else if (mode == "pairs") {  // the lists against every (Gaussian, tile) pair of the rectangles
-    // A pair is "windowed" where BuildWindows gives the splat a window in that tile (what the
-    // passes evaluate); the lists must hold every windowed pair.
-    udgs::Scratch scratch;
-    const auto* splats = udgs::PrepareSplats(n, means2d.data(), conics.data(), opac.data(), rects.data(), W, H,
-                                             scratch, udgs::Pool(), feats.data(), F);
-    auto lists = udgs::BuildTileLists(order.data(), n, tiles_x, tiles_y, scratch, false);
-    std::vector<int32_t> stamp(n, -1);  // per tile in turn: the Gaussians of its list
-    std::vector<std::vector<int32_t>> by_tile(int64_t(tiles_x) * tiles_y);
-    int64_t rect_pairs = 0, boxed = 0, windowed = 0, missing = 0;
-    for (int64_t k = 0; k < n && order[k] >= 0; ++k) {
-      const int32_t g = order[k];
-      const udgs::Rect r = udgs::ClampedRect(rects.data(), g, tiles_x, tiles_y);
-      for (int ty = r.y0; ty < r.y1; ++ty)
-        for (int tx = r.x0; tx < r.x1; ++tx) by_tile[int64_t(ty) * tiles_x + tx].push_back(g);
-    }
-    udgs::WindowList<float> wl;
-    for (int64_t t = 0; t < int64_t(tiles_x) * tiles_y; ++t) {
-      for (int64_t e = lists.offsets[t]; e < lists.offsets[t + 1]; ++e) stamp[lists.ids[e]] = int32_t(t);
-      const int x0 = int(t % tiles_x) * 16, y0 = int(t / tiles_x) * 16;
-      const int x1 = std::min(x0 + 16, W) - 1, y1 = std::min(y0 + 16, H) - 1;
-      for (int32_t g : by_tile[t]) {
-        ++rect_pairs;
-        const auto s = udgs::ClipToTile(splats[g], x0, y0, x1, y1);
-        if (!s.live) continue;
-        ++boxed;
-        if (!udgs::BuildWindows(s, x0, y0, wl)) continue;
-        ++windowed;
-        missing += stamp[g] != int32_t(t);
-      }
-    }
-    printf("pairs: rectangles %ld  in the pixel box %ld  windowed %ld  in the lists %ld  windowed but missing %ld\n",
-           long(rect_pairs), long(boxed), long(windowed), long(lists.offsets[int64_t(tiles_x) * tiles_y]),
-           long(missing));
-    return missing != 0;
-#endif
   } else {
     const int reps = argc > 3 ? std::atoi(argv[3]) : 20;
-    double cpu[3];
-    const double f = MedianMs(reps, forward, cpu), b = MedianMs(reps, backward, cpu + 1),
-                 j = MedianMs(reps, jvp, cpu + 2);
-    printf("forward %.2f ms  backward %.2f ms  jvp(K=%ld) %.2f ms  (CPU ms: %.2f %.2f %.2f)\n", f, b, long(K), j,
-           cpu[0], cpu[1], cpu[2]);
+    auto timeit = [&](auto&& fn) { return MedianMs(reps, fn); };
+    printf("forward %.2f ms  backward %.2f ms  jvp(K=%ld) %.2f ms\n", timeit(forward), timeit(backward), long(K),
+           timeit(jvp));
   }
   double cs = 0;
   for (float v : out) cs += v;
