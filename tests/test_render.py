@@ -317,10 +317,11 @@ def grazing_scene(seed: int, n: int, width: int, height: int, dtype, eps: float)
 
 @pytest.mark.parametrize("dtype", ["float32", "float64"])
 def test_tile_lists_keep_every_grazing_pair(dtype):
-    """The kernel lists a splat in a tile only where its alpha >= 1/255 ellipse can reach a
-    pixel of that tile (ffi/rasterize_cpu.cc, SplatTiles): on splats that reach a tile at a
-    border or corner pixel, just inside and just outside the 1/255 contour, values, pixel
-    counts, gradients and tangents are the dense reference's."""
+    """Splats that reach a tile at a border or corner pixel, just inside or just outside the
+    1/255 contour: values, pixel counts, gradients and tangents are the dense reference's. A
+    tile list that left out a (splat, tile) pair with a contributing pixel (a cut of the
+    rectangles to the splats' pixels that is not conservative, experiments/results/
+    bench_render.md) would show in n_touched and in the images."""
     x64 = dtype == "float64"
     with jax.enable_x64(x64):
         W, H = 83, 61  # partial tiles on both axes
