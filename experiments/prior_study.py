@@ -59,10 +59,15 @@ FEATURES: dict[str, dict] = {
 }
 
 
+def _short_sim(level: str) -> bool:
+    """``sim:X``, the simulated prior named by its AbsRel alone (its seed the study's)."""
+    return level.startswith("sim:") and "=" not in level
+
+
 def level_depth(level: str, seed: int = 0) -> str:
     """The experiments.tum ``--depth`` text of a study level (``sim:0.08`` -> the simulated
     prior at AbsRel 0.08 drawn with ``seed``; a full ``sim:...`` text keeps its own seed)."""
-    if level.startswith("sim:") and "=" not in level:
+    if _short_sim(level):
         return f"sim:absrel={float(level[4:]):g},seed={int(seed)}"
     return level
 
@@ -72,7 +77,7 @@ def level_seeds(level: str, n_seeds: int) -> list[Optional[int]]:
     (one run, the level's own text) for anything else."""
     if n_seeds < 1:
         raise SystemExit(f"error: --seeds must be >= 1, got {n_seeds}")
-    if level.startswith("sim:") and "=" not in level:
+    if _short_sim(level):
         return list(range(n_seeds))
     return [None]
 
