@@ -20,7 +20,7 @@ import pytest
 from synthetic_tum import CFG, SCALE
 from test_stream import assert_same_run, frames, reference, seq_dir  # noqa: F401  (fixtures)
 from udgs_jax import slam
-from udgs_jax.slam.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from udgs_jax.slam.checkpoint import VERSION, CheckpointError, load_checkpoint, save_checkpoint
 from udgs_jax.slam.config import to_yaml
 
 REPO = Path(__file__).resolve().parents[1]
@@ -88,7 +88,7 @@ def test_old_or_foreign_checkpoint_is_refused(frames, tmp_path):
         np.savez(p, **{**data, "meta": np.frombuffer(json.dumps({**meta, **changes}).encode(), np.uint8)})
         return p
 
-    with pytest.raises(CheckpointError, match=r"old\.npz: checkpoint format version 0, this code reads version 2 \(older"):
+    with pytest.raises(CheckpointError, match=rf"old\.npz: checkpoint format version 0, this code reads version {VERSION} \(older"):
         load_checkpoint(write("old.npz", version=0))
     with pytest.raises(CheckpointError, match=r"other\.npz: not a SLAM checkpoint"):
         load_checkpoint(write("other.npz", format="something else"))

@@ -15,7 +15,7 @@ from udgs_jax.slam import SlamConfig, run
 from udgs_jax.slam.config import MONOCULAR, config_from_dict, is_monocular_source, load_config
 from udgs_jax.slam.losses import geo_cost, tracking_loss, tracking_residuals
 from udgs_jax.slam.mapping import fused_depth
-from udgs_jax.slam.tracking import measure_log_scale, prior_confidence, smooth_log_scale
+from udgs_jax.slam.tracking import measure_log_scale, measure_log_shape, prior_confidence, shape_basis, smooth_log_scale
 
 sys.path.insert(0, str(Path(__file__).parent))
 from test_slam import FAST, _ate, synthetic_frames  # noqa: E402
@@ -133,6 +133,39 @@ def test_measure_log_scale():
     assert float(m) == pytest.approx(np.log(1.5), abs=1e-5) and int(n) == 400
 
 
+def test_shape_basis_is_image_centred():
+    B = np.asarray(shape_basis(24, 32, 2))
+    assert B.shape == (5, 24, 32)  # u, v; u^2, uv, v^2 (as u^i v^(d-i))
+    np.testing.assert_allclose(B.mean(axis=(1, 2)), 0.0, atol=1e-6)
+    assert np.linalg.matrix_rank(B.reshape(5, -1)) == 5
+
+
+@pytest.mark.parametrize("order", [1, 2])
+def test_measure_log_shape_recovers_a_bend_past_outliers(order):
+    """The map = the prior times a scale and a low-order bend, the prior with 10 % gross
+    outliers and a region the map does not cover: the fit returns the bend (not the scale),
+    and the outliers and the uncovered pixels do not move it."""
+    H, W = 48, 64
+    rng = np.random.default_rng(0)
+    B = np.asarray(shape_basis(H, W, order))
+    c_true = rng.normal(0.0, 0.3, B.shape[0]).astype(np.float32)
+    field = np.tensordot(c_true, B, axes=1)
+    prior = rng.uniform(1.0, 3.0, (H, W)).astype(np.float32)
+    d_map = prior * 1.3 * np.exp(field)
+    alpha = np.ones((H, W), np.float32)
+    alpha[:, :8] = 0.2  # not opaque: these pixels do not count, whatever their depth
+    d_map[:, :8] = 50.0
+    bad = rng.random((H, W)) < 0.1
+    noisy = np.where(bad, prior * rng.uniform(0.3, 3.0, (H, W)), prior).astype(np.float32)
+    c, f, n = measure_log_shape(_out(d_map, alpha), jnp.asarray(noisy), jnp.ones((H, W), bool), order)
+    assert int(n) == H * (W - 8)
+    np.testing.assert_allclose(np.asarray(c), c_true, atol=0.02)
+    np.testing.assert_allclose(np.asarray(f), field, atol=0.01)
+    # too few opaque pixels: no correction
+    c0, f0, _ = measure_log_shape(_out(d_map, np.zeros((H, W), np.float32)), jnp.asarray(prior), jnp.ones((H, W), bool), order)
+    assert not np.any(np.asarray(c0)) and not np.any(np.asarray(f0))
+
+
 def test_fused_depth_weights_other_views():
     H, W = 10, 20
     truth = np.full((H, W), 2.0, np.float32)
@@ -243,3 +276,78 @@ def test_unanchored_scale_follows_the_map_or_holds(mode):
                    jnp.ones((cam.height, cam.width), bool), jnp.ones((cam.height, cam.width), bool))
     _, info = track_step(init_state(cam, cfg).replace(gmap=g), fd, cam, cfg)
     assert float(info.depth_scale) == pytest.approx(2.0 if mode == "map" else 1.0, rel=0.03)
+
+
+def test_fuse_map_depth_takes_the_running_mean_of_the_keyframes():
+    """A wall at 2 m (seeded once) and a board at 1 m in front of its left half. A keyframe
+    at the same pose whose depth reads the wall 10 % far moves the visible wall halfway in
+    log depth (n = 1 -> 2), its sizes with it; a second such keyframe a third of the way
+    (n = 2 -> 3): the wall ends at the mean of the three observations. The hidden part of
+    the wall (behind the board) and the board itself, whose target disagrees beyond the
+    gate, stay."""
+    from udgs_jax import gaussians as G
+    from udgs_jax.geometry import Camera
+    from udgs_jax.slam.new_keyframe import fuse_map_depth
+    from udgs_jax.slam.state import init_state
+    from udgs_jax.splatting import render
+
+    cam = Camera(70.0, 70.0, 39.5, 29.5, 80, 60)
+    cfg = SlamConfig(progress=False)
+    g, wall, _ = G.insert(G.empty_map(16384), _plane_gaussians(2.0, -0.05, 1.05, cam), 0, 0)
+    g, board, _ = G.insert(g, _plane_gaussians(1.0, -0.05, 0.45, cam), 1, 5)
+    st = init_state(cam, cfg).replace(gmap=g)
+    T = np.eye(4)
+    left = np.arange(cam.width)[None, :] < 0.5 * cam.width
+    target = np.where(left, 1.5, 2.2) * np.ones((cam.height, 1), np.float32)  # board's target off by 50 %
+    valid = np.ones((cam.height, cam.width), bool)
+    z0 = np.asarray(g.means)[:, 2].copy()
+    s0 = np.asarray(g.log_scales).copy()
+    for n, expect in ((1, 2.0 * 1.1 ** (1 / 2)), (2, 2.0 * 1.1 ** (2 / 3))):
+        out = render(*G.activate(st.gmap), cam, jnp.asarray(T, jnp.float32))
+        st, moved = fuse_map_depth(st, target, valid, T, np.asarray(out.alpha), np.asarray(out.depth), cam, 0.2)
+        gm = st.gmap
+        z = np.asarray(gm.means)[:, 2]
+        zs = np.where(z > 0, z, 1.0)  # free slots sit at the origin
+        u = cam.fx * np.asarray(gm.means)[:, 0] / zs + cam.cx
+        v = cam.fy * np.asarray(gm.means)[:, 1] / zs + cam.cy
+        inside = (v > 0) & (v < cam.height - 1)
+        seen = wall[(u[wall] > 0.6 * cam.width) & (u[wall] < cam.width - 1) & inside[wall]]
+        hidden = wall[(u[wall] > 1) & (u[wall] < 0.35 * cam.width) & inside[wall]]
+        assert len(seen) > 100 and len(hidden) > 100 and moved >= len(seen)
+        np.testing.assert_allclose(z[seen], expect, rtol=1e-4)
+        np.testing.assert_allclose(np.asarray(gm.log_scales)[seen] - s0[seen], np.log(expect / 2.0), atol=1e-5)
+        assert np.all(np.asarray(gm.n_fused)[seen] == n + 1)
+        np.testing.assert_array_equal(z[hidden], z0[hidden])
+        np.testing.assert_array_equal(z[board], z0[board])
+        assert np.all(np.asarray(gm.n_fused)[board] == 1)
+
+
+def test_map_depth_fuse_averages_the_keyframes_shape_errors(frames):
+    """Synthetic run whose prior tilts by +-8 % across the image, the sign alternating from
+    frame to frame (a network's shape error that changes with the view). Without the fusion
+    each Gaussian keeps the tilt of the keyframe that seeded it; with it (``map_depth_fuse``)
+    the Gaussians that several keyframes see take the mean, and the map's depth, rendered at
+    every frame's true pose, is closer to the true depth (measured: mean |log| error 0.044
+    without, 0.027 with)."""
+    from udgs_jax.gaussians import activate
+    from udgs_jax.splatting import render
+
+    H, W = frames[0].depth.shape
+    tilt = np.exp(0.16 * ((np.arange(W) + 0.5) / W - 0.5))[None, :].astype(np.float32)
+    depth_fn = lambda fr: fr.depth * (tilt if fr.index % 2 else 1.0 / tilt)  # noqa: E731
+    base = SlamConfig(**FAST)
+    errs = {}
+    for fuse in (False, True):
+        res = run(frames, base.replace(map_depth_fuse=fuse), depth_fn)
+        assert not res.diverged
+        g = res.state.gmap
+        e = []
+        for f in frames:
+            out = render(*activate(g), f.camera, jnp.asarray(np.linalg.inv(f.pose_c2w), jnp.float32))
+            a = np.asarray(out.alpha)
+            m = (a > 0.9) & (f.depth > 0)
+            e.append(np.abs(np.log(np.asarray(out.depth)[m] / a[m] / f.depth[m])))
+        errs[fuse] = float(np.mean(np.concatenate(e)))
+        n_fused = np.asarray(g.n_fused)[np.asarray(g.active)]
+        assert (n_fused.max() > 1) == fuse
+    assert errs[True] < 0.8 * errs[False], errs

@@ -44,6 +44,9 @@ class GaussianMap:
     grad2d_sum: [C] float32 sum over mapping renders of the view-space positional gradient
         norm (3DGS's densification statistic, in its NDC units); grad2d_count: [C] float32
         number of those renders in which the Gaussian was visible. Reset by densification.
+    n_fused: [C] int32 number of keyframe depth targets its distance from the cameras
+        averages: 1 when seeded, one more each time ``map_depth_fuse`` moves it
+        (udgs_jax.slam.new_keyframe.fuse_map_depth).
     """
 
     means: jnp.ndarray
@@ -57,6 +60,7 @@ class GaussianMap:
     n_obs: jnp.ndarray
     grad2d_sum: jnp.ndarray
     grad2d_count: jnp.ndarray
+    n_fused: jnp.ndarray
 
     @property
     def capacity(self) -> int:
@@ -83,6 +87,7 @@ def empty_map(capacity: int) -> GaussianMap:
         n_obs=jnp.zeros((c,), jnp.int32),
         grad2d_sum=jnp.zeros((c,), jnp.float32),
         grad2d_count=jnp.zeros((c,), jnp.float32),
+        n_fused=jnp.zeros((c,), jnp.int32),
     )
 
 
@@ -177,6 +182,7 @@ def insert(g: GaussianMap, new: dict, kf_id: int, frame: int, growth: int = 2) -
     d["n_obs"][slots] = 0
     d["grad2d_sum"][slots] = 0
     d["grad2d_count"][slots] = 0
+    d["n_fused"][slots] = 1
     return from_numpy(d), slots, grown
 
 

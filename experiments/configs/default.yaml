@@ -30,6 +30,12 @@ align_gain: 1.0
 align_max_step: 0.0
 # ... and then decays by this fraction per frame towards the network's own scale (0 = no decay).
 align_leak: 0.0
+# With align_depth, also take out the prediction's low-order shape error against the map: a robust (Cauchy IRLS) fit of log(D_map / D) over the opaque pixels at the predicted pose to the image-centred polynomials of total degree 1 .. this in the normalised pixel coordinates (1: a tilt, 2: also the quadratic bend; udgs_jax.slam.tracking.measure_log_shape), the constant left to the scale; 0 = off.
+align_shape_order: 0
+# ... the fitted log field clipped to +- this (a correction beyond it is the map's or the pose's error, not the prior's).
+align_shape_max: 0.15
+# Take the shape error out before the scale is measured (the scale then sees the corrected prediction), else after.
+align_shape_first: false
 # Per-pixel confidence of the depth prior weighting the geometric term: 'none', or 'map': agreement with the map's expected depth at the predicted pose where the map is opaque, w = 1 / (1 + (|D_map - D| / (prior_conf_tau D_map))^2).
 prior_conf: none
 # Relative depth disagreement at which a prior pixel's confidence is 0.5.
@@ -104,6 +110,10 @@ kf_depth_fuse: false
 kf_fuse_weight: 1.0
 # kf_depth_fuse only where the map's and the prior's depths differ by less than this fraction.
 kf_fuse_gate: 0.2
+# At each new keyframe, every Gaussian that is the map's visible surface at a pixel of it (its depth within 5 % of the rendered depth there, opacity > 0.5) and whose depth agrees with the keyframe's target within kf_fuse_gate moves along the keyframe's ray by 1 / (n + 1) of the log ratio, its size with it, n its keyframes so far (GaussianMap.n_fused): its distance becomes the running mean over the keyframes that saw it, so that the map averages the priors' per-frame shape errors instead of keeping the seeding keyframe's (mapping moves a Gaussian only millimetres per keyframe; udgs_jax.slam.new_keyframe.fuse_map_depth).
+map_depth_fuse: false
+# map_depth_fuse at every tracked frame with depth too (its tracked depth, the map rendered at its pose), not only at keyframes.
+map_fuse_frames: false
 # A new keyframe's depth (target and seeds) is its prior with the shape corrected by multi-view stereo against the previous keyframes at their tracked poses (udgs_jax.depth.multiview: a ZNCC depth sweep around the prior, the confident pixels spread by normalised convolution).
 kf_depth_mvs: false
 # Previous keyframes the sweep scores against (kf_depth_mvs); a pixel is kept where two agree.
@@ -120,12 +130,12 @@ mvs_reduce: 1
 mvs_keep_scale_q: 0.45
 # When a keyframe is swept again (kf_depth_mvs) and the prior is unreliable (below mvs_keep_scale_q), the Gaussians it seeded move along its rays to the corrected depth, their size with it; the resweep then runs before the new keyframe seeds, which sees the moved map.
 mvs_reseat: false
+# The reseat follows the correction smoothed by a Gaussian of this fraction of the image width (0: each Gaussian follows its own pixel's depth).
+mvs_reseat_sigma: 0.0
 # mvs_reseat whatever the prior's reliability.
 mvs_reseat_all: false
 # A Gaussian whose reseat factor is within exp(+-this) of 1 stays where it is.
 mvs_reseat_min: 0.0
-# The reseat follows the correction smoothed by a Gaussian of this fraction of the image width (0: each Gaussian follows its own pixel's depth).
-mvs_reseat_sigma: 0.0
 # New keyframe when covisibility IoU with the last keyframe is below this (and kf_min_dist holds).
 kf_iou: 0.9
 # ... and translation since the last keyframe exceeds this fraction of its median depth.

@@ -39,7 +39,7 @@ from udgs_jax.slam.session import Session
 from udgs_jax.slam.state import init_state
 
 FORMAT = "udgs-slam-checkpoint"
-VERSION = 2  # 2: keyframes store their motion (the rolling-shutter model)
+VERSION = 3  # 2: keyframes store their motion (the rolling-shutter model); 3: the map's n_fused
 CHECKPOINT_NAME = "checkpoint.npz"
 
 # HostState fields stored as JSON (the rest are arrays, below)

@@ -34,6 +34,12 @@ DOCS: dict[str, str] = {
     "measurement (1 = each frame on its own, the measurement alone; smaller damps a runaway).",
     "align_max_step": "... by at most this much per frame in log scale (0 = unbounded).",
     "align_leak": "... and then decays by this fraction per frame towards the network's own scale (0 = no decay).",
+    "align_shape_order": "With align_depth, also take out the prediction's low-order shape error against the map: "
+    "a robust (Cauchy IRLS) fit of log(D_map / D) over the opaque pixels at the predicted pose to the image-centred "
+    "polynomials of total degree 1 .. this in the normalised pixel coordinates (1: a tilt, 2: also the quadratic "
+    "bend; udgs_jax.slam.tracking.measure_log_shape), the constant left to the scale; 0 = off.",
+    "align_shape_first": "Take the shape error out before the scale is measured (the scale then sees the corrected prediction), else after.",
+    "align_shape_max": "... the fitted log field clipped to +- this (a correction beyond it is the map's or the pose's error, not the prior's).",
     "prior_conf": "Per-pixel confidence of the depth prior weighting the geometric term: 'none', or 'map': "
     "agreement with the map's expected depth at the predicted pose where the map is opaque, "
     "w = 1 / (1 + (|D_map - D| / (prior_conf_tau D_map))^2).",
@@ -111,6 +117,13 @@ DOCS: dict[str, str] = {
     "kf_depth_fuse": "Once the next keyframe is mapped, a keyframe's depth target becomes the fused estimate "
     "(D + w D_map) / (1 + w), w = kf_fuse_weight x the opacity of the Gaussians other keyframes created "
     "(multi-view evidence), on pixels within kf_fuse_gate of each other; else the raw prediction.",
+    "map_depth_fuse": "At each new keyframe, every Gaussian that is the map's visible surface at a pixel of it (its depth "
+    "within 5 % of the rendered depth there, opacity > 0.5) and whose depth agrees with the keyframe's target within "
+    "kf_fuse_gate moves along the keyframe's ray by 1 / (n + 1) of the log ratio, its size with it, n its keyframes so "
+    "far (GaussianMap.n_fused): its distance becomes the running mean over the keyframes that saw it, so that the map "
+    "averages the priors' per-frame shape errors instead of keeping the seeding keyframe's (mapping moves a Gaussian "
+    "only millimetres per keyframe; udgs_jax.slam.new_keyframe.fuse_map_depth).",
+    "map_fuse_frames": "map_depth_fuse at every tracked frame with depth too (its tracked depth, the map rendered at its pose), not only at keyframes.",
     "kf_fuse_weight": "Weight of the map's depth relative to the prior's in kf_depth_fuse.",
     "kf_fuse_gate": "kf_depth_fuse only where the map's and the prior's depths differ by less than this fraction.",
     "kf_depth_mvs": "A new keyframe's depth (target and seeds) is its prior with the shape corrected by multi-view "
@@ -235,6 +248,9 @@ class SlamConfig:
     align_gain: float = 1.0
     align_max_step: float = 0.0
     align_leak: float = 0.0
+    align_shape_order: int = 0
+    align_shape_max: float = 0.15
+    align_shape_first: bool = False
     prior_conf: str = "none"
     prior_conf_tau: float = 0.1
     lambda_adapt: bool = False
@@ -273,6 +289,8 @@ class SlamConfig:
     kf_depth_fuse: bool = False
     kf_fuse_weight: float = 1.0
     kf_fuse_gate: float = 0.2
+    map_depth_fuse: bool = False
+    map_fuse_frames: bool = False
     kf_depth_mvs: bool = False
     mvs_sources: int = 3
     mvs_hypotheses: int = 48
@@ -353,6 +371,9 @@ class SlamConfig:
             raise ValueError("lambda_adapt needs prior_conf 'map' (the reliability is the mean confidence)")
         if not 0 < self.align_gain <= 1 or self.align_max_step < 0 or self.align_anchor_kfs < 0:
             raise ValueError("align_gain must be in (0, 1], align_max_step and align_anchor_kfs >= 0")
+        if not 0 <= self.align_shape_order <= 3 or self.align_shape_max <= 0:
+            raise ValueError(f"align_shape_order must be in 0 .. 3 and align_shape_max > 0, got "
+                             f"{self.align_shape_order!r}, {self.align_shape_max!r}")
         if not 0 <= self.align_leak < 1:
             raise ValueError(f"align_leak must be in [0, 1), got {self.align_leak!r}")
         if not (self.geo_kernel_scale > 0 and self.prior_conf_tau > 0 and self.kf_fuse_gate > 0 and self.kf_fuse_weight >= 0):

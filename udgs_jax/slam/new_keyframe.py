@@ -207,6 +207,61 @@ def reseat_gaussians(state: SlamState, j: int, d_old: jnp.ndarray, d_new: jnp.nd
     return _edited(state, gmap, idx, False, None), int(len(idx))
 
 
+def fuse_map_depth(state: SlamState, depth: np.ndarray, valid: np.ndarray, T_cw: np.ndarray, alpha: np.ndarray,
+                   depth_render: np.ndarray, cam: Camera, gate: float, front_tol: float = 0.05,
+                   max_n: int = 1 << 20, reset_moments: bool = True) -> tuple[SlamState, int]:
+    """``map_depth_fuse``: the map's surface seen by a new keyframe (at ``T_cw``, float64
+    [4, 4]; ``depth``, ``valid`` [H, W] its depth target; ``alpha``, ``depth_render`` [H, W]
+    the map rendered there) takes that keyframe's depth into a running mean.
+
+    A Gaussian counts where it projects inside the image onto a pixel with valid depth and
+    an opaque render (alpha > 0.5), its camera depth ``z`` is within ``front_tol`` of the
+    rendered depth (it is the visible surface there, not something hidden behind it) and
+    the keyframe's depth ``D`` within ``gate`` of ``z`` (beyond it one of them is wrong about
+    an edge or an occlusion). It moves along the keyframe's ray by ``exp(r / (n + 1))``,
+    ``r = log(D / z)``, ``n`` its ``n_fused`` (capped at ``max_n``), and its size with it, so
+    that it keeps its footprint; ``n_fused`` then counts one more.
+
+    Why: a Gaussian is seeded at one keyframe's prior and mapping moves it by millimetres
+    per keyframe (Adam at lr_means), so the map keeps each seeding keyframe's shape error
+    (a network's smooth warp of several percent) and the tracker follows it; averaged over
+    the keyframes that see the surface, from different image positions and times, the
+    errors partly cancel. Returns ``(state, number moved)``."""
+    g = state.gmap
+    active, means, log_scales, n_fused = jax.device_get((g.active, g.means, g.log_scales, g.n_fused))
+    idx = np.flatnonzero(active)
+    if len(idx) == 0:
+        return state, 0
+    T = np.asarray(T_cw, np.float64)
+    pc = means[idx].astype(np.float64) @ T[:3, :3].T + T[:3, 3]
+    z = pc[:, 2]
+    zs = np.where(z > 1e-6, z, 1.0)
+    iu = np.rint(cam.fx * pc[:, 0] / zs + cam.cx).astype(np.int64)  # pixel centres at integers
+    iv = np.rint(cam.fy * pc[:, 1] / zs + cam.cy).astype(np.int64)
+    inside = (z > 1e-6) & (iu >= 0) & (iu < cam.width) & (iv >= 0) & (iv < cam.height)
+    iu, iv = np.clip(iu, 0, cam.width - 1), np.clip(iv, 0, cam.height - 1)
+    a = np.asarray(alpha, np.float64)[iv, iu]
+    d_map = np.asarray(depth_render, np.float64)[iv, iu] / np.maximum(a, 1e-6)
+    d = np.asarray(depth, np.float64)[iv, iu]
+    ok = inside & np.asarray(valid)[iv, iu] & (d > 0) & (a > 0.5) & (np.abs(z - d_map) < front_tol * d_map)
+    r = np.log(np.where(ok, d, 1.0) / zs)
+    ok &= np.abs(r) < np.log1p(gate)
+    idx, r, pc = idx[ok], r[ok], pc[ok]
+    if len(idx) == 0:
+        return state, 0
+    n = np.minimum(np.maximum(n_fused[idx], 1), max_n).astype(np.float64)
+    step = r / (n + 1.0)
+    xw = (pc * np.exp(step)[:, None] - T[:3, 3]) @ T[:3, :3]
+    means, log_scales, n_fused = means.copy(), log_scales.copy(), n_fused.copy()
+    means[idx] = xw.astype(np.float32)
+    log_scales[idx] += step.astype(np.float32)[:, None]
+    n_fused[idx] = np.maximum(n_fused[idx], 1) + 1
+    gmap = g.replace(means=jnp.asarray(means), log_scales=jnp.asarray(log_scales), n_fused=jnp.asarray(n_fused))
+    if not reset_moments:
+        return state.replace(gmap=gmap), int(len(idx))
+    return _edited(state, gmap, idx, False, None), int(len(idx))
+
+
 def store_keyframe(state: SlamState, slot: int, fd: FrameData, depth: jnp.ndarray, T_cw: np.ndarray, frame_idx: int,
                    cam: Camera, cfg: SlamConfig) -> tuple[SlamState, int]:
     """Write the keyframe into buffer ``slot`` (doubling the buffer when full); returns

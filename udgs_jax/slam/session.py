@@ -38,7 +38,9 @@ from udgs_jax.slam.config import SlamConfig
 from udgs_jax.slam.host import LOST, OK, RELOCALISED, HostState
 from udgs_jax.slam.inputs import SlamError, check_frame, frame_name, prepare_frame
 from udgs_jax.slam.mapping import map_step, refine_step, shutter_twist
-from udgs_jax.slam.new_keyframe import se3_log_jit, add_keyframe, keeps_scale, multiview_depth, resweep_keyframe
+from udgs_jax.slam.new_keyframe import (
+    add_keyframe, fuse_map_depth, keeps_scale, multiview_depth, resweep_keyframe, se3_log_jit,
+)
 from udgs_jax.slam.relocalise import relocalise, tracked_agreement
 from udgs_jax.slam.state import FrameData, SlamState, init_state
 from udgs_jax.slam.tracking import TrackInfo, render_view, retrack_keyframes, track_step
@@ -270,6 +272,14 @@ def _next_frame(ss: Session, frame: Frame, fd: FrameData, times: dict, t0: float
                     tw = None if cfg.map_readout == 0 else cfg.map_readout * se3_log_jit(state.velocity)
                     out = render_view(state.gmap, jnp.asarray(pose_cw, jnp.float32), cam, rs_twist=tw)
                     alpha, depth_render, color_render = out.alpha, out.depth, out.color
+        if cfg.map_depth_fuse:
+            state, info_d["map_fused"] = fuse_map_depth(state, np.asarray(kf_depth), np.asarray(fd.depth_valid),
+                                                       pose_cw, np.asarray(alpha), np.asarray(depth_render), cam,
+                                                       cfg.kf_fuse_gate)
+            if info_d["map_fused"]:
+                tw = None if cfg.map_readout == 0 else cfg.map_readout * se3_log_jit(state.velocity)
+                out = render_view(state.gmap, jnp.asarray(pose_cw, jnp.float32), cam, rs_twist=tw)
+                alpha, depth_render, color_render = out.alpha, out.depth, out.color
         # a reliable prior's disagreement with the map is new surface; an unreliable one's
         # counts only where the map's colour is off too (insert_color_err)
         color_err = cfg.insert_color_err if (cfg.insert_color_all or not keep) else 0.0
@@ -289,13 +299,17 @@ def _next_frame(ss: Session, frame: Frame, fd: FrameData, times: dict, t0: float
         state = state.replace(pose=state.kfs.poses[host.n_keyframes - 1])
         info_d["map_loss"] = float(mloss)
         times["map"] += time.perf_counter() - t0
-    elif cfg.map_iters_frame > 0:
+    elif cfg.map_depth_fuse and cfg.map_fuse_frames and has_depth and tracking == OK:
+        state, info_d["map_fused"] = fuse_map_depth(state, np.asarray(info.depth), np.asarray(fd.depth_valid), pose_cw,
+                                                   np.asarray(info.alpha), np.asarray(info.depth_render), cam,
+                                                   cfg.kf_fuse_gate, reset_moments=False)
+    if not kf and cfg.map_iters_frame > 0:
         times["host"] += time.perf_counter() - t0
         t0 = time.perf_counter()
         state, _ = map_step(state, cfg.map_iters_frame, cam, cfg, False)
         jax.block_until_ready(state.gmap.means)
         times["map"] += time.perf_counter() - t0
-    else:
+    elif not kf:
         times["host"] += time.perf_counter() - t0
     return state, host, info_d, pose_cw
 

@@ -132,6 +132,56 @@ def smooth_log_scale(prev, meas, ok, gain: float, max_step: float, leak: float =
     return new
 
 
+def shape_basis(height: int, width: int, order: int) -> jnp.ndarray:
+    """float32 [P, H, W]: the monomials ``u^i v^j``, ``1 <= i + j <= order``, of the pixel
+    centres' normalised coordinates (``u, v`` in [-1/2, 1/2]), each with its mean over the
+    image taken out, so that a field built from them leaves the image's mean log depth (the
+    scale's business) alone. The same field at every resolution."""
+    u = (jnp.arange(width, dtype=jnp.float32) + 0.5) / width - 0.5
+    v = (jnp.arange(height, dtype=jnp.float32) + 0.5) / height - 0.5
+    uu, vv = jnp.meshgrid(u, v)
+    b = jnp.stack([uu ** i * vv ** (d - i) for d in range(1, order + 1) for i in range(d + 1)])
+    return b - b.mean(axis=(1, 2), keepdims=True)
+
+
+def measure_log_shape(out, depth, valid, order: int, alpha_min: float = 0.95, iters: int = 3):
+    """The prediction's low-order shape error against the map: ``(c [P], field [H, W], n)``.
+
+    Fits ``log(D_map / D) ~ c0 + c . B`` (``B = shape_basis``) over the ``n`` pixels with
+    valid depth where the render ``out`` is opaque, by ``iters`` reweighted least squares
+    with Cauchy weights (scale 2.385 x 1.4826 x the median absolute residual): occlusion
+    edges, the map's holes and the prior's gross outliers barely weigh. ``field = c . B``
+    (zero mean over the image; the offset ``c0`` is left to the scale alignment). Zeros
+    with fewer than 1000 usable pixels or a non-finite fit.
+
+    Why: a network's depth is wrong in shape as well as in scale (a tilted floor, a bent
+    wall; experiments/results/prior_study.md: the simulated prior's smooth warp makes the
+    trajectory's local scale wander by 5-6 % on fr3_teddy). A keyframe that seeds and fits
+    its part of the map with its own bend disagrees with its neighbours' and the tracker
+    follows whichever it sees; fitted to the map first, the keyframes agree.
+    """
+    h, w = depth.shape
+    B = shape_basis(h, w, order)
+    A = jnp.concatenate([jnp.ones((1, h, w), jnp.float32), B])  # [P + 1, H, W]
+    d_map = out.depth / jnp.maximum(out.alpha, 1e-6)
+    m = valid & (out.alpha > alpha_min) & (depth > 0) & (d_map > 0)
+    r = jnp.where(m, jnp.log(jnp.maximum(d_map, 1e-6) / jnp.maximum(depth, 1e-6)), 0.0)
+    Af = A.reshape(A.shape[0], -1)
+    rf, mf = r.reshape(-1), m.reshape(-1).astype(jnp.float32)
+    c = jnp.zeros((A.shape[0],), jnp.float32)
+    for _ in range(iters):
+        res = rf - c @ Af
+        sig = 1.4826 * jnp.nanmedian(jnp.where(mf > 0, jnp.abs(res), jnp.nan))
+        sig = jnp.maximum(jnp.where(jnp.isfinite(sig), sig, 1.0), 1e-4)
+        wt = mf / (1.0 + (res / (2.385 * sig)) ** 2)
+        N = (Af * wt) @ Af.T
+        c = jnp.linalg.solve(N + 1e-6 * jnp.eye(N.shape[0]) * jnp.trace(N) / N.shape[0], (Af * wt) @ rf)
+    n = m.sum()
+    good = (n >= 1000) & jnp.all(jnp.isfinite(c))
+    c = jnp.where(good, c[1:], 0.0)
+    return c, jnp.tensordot(c, B, axes=1), n
+
+
 def shift_given_scale(out, depth, valid, s, alpha_min: float = 0.95):
     """Mean offset ``D_map - s D`` over the opaque pixels within 10 % of the scaled depth
     (0 with fewer than 100): the shift of ``scale_shift`` once the scale is fixed."""
@@ -539,6 +589,10 @@ def track_step(state: SlamState, frame: FrameData, cam: Camera, cfg: SlamConfig)
     q = jnp.asarray(1.0, jnp.float32)
     out0 = render(*gs, cam, T_init) if (cfg.align_depth != "none" or cfg.prior_conf != "none") else None
     plain = cfg.align_gain == 1 and cfg.align_max_step == 0 and cfg.align_anchor_kfs == 0
+    if cfg.align_depth != "none" and cfg.align_shape_order > 0 and cfg.align_shape_first:
+        _, field, _ = measure_log_shape(out0, depth, frame.depth_valid, cfg.align_shape_order)
+        field = jnp.clip(field, -cfg.align_shape_max, cfg.align_shape_max)
+        depth = jnp.where(frame.depth_valid, depth * jnp.exp(field), 0.0)
     if cfg.align_depth != "none" and plain:  # each frame on its own
         s, sh = align_depth(out0, depth, frame.depth_valid, cfg.align_depth)
         log_s = jnp.log(s)
@@ -571,6 +625,10 @@ def track_step(state: SlamState, frame: FrameData, cam: Camera, cfg: SlamConfig)
             sh = shift_given_scale(out0, depth, frame.depth_valid, s)
     if cfg.align_depth != "none":
         depth = jnp.where(frame.depth_valid, s * depth + sh, 0.0)
+        if cfg.align_shape_order > 0 and not cfg.align_shape_first:
+            _, field, _ = measure_log_shape(out0, depth, frame.depth_valid, cfg.align_shape_order)
+            field = jnp.clip(field, -cfg.align_shape_max, cfg.align_shape_max)
+            depth = jnp.where(frame.depth_valid, depth * jnp.exp(field), 0.0)
     w = frame.depth_weight
     if out0 is not None:  # the prior's reliability q is reported (mvs_keep_scale_q) with or without its weights
         wc, q = prior_confidence(out0, depth, frame.depth_valid, cfg.prior_conf_tau)
