@@ -112,8 +112,6 @@ kf_fuse_weight: 1.0
 kf_fuse_gate: 0.2
 # At each new keyframe, every Gaussian that is the map's visible surface at a pixel of it (its depth within 5 % of the rendered depth there, opacity > 0.5) and whose depth agrees with the keyframe's target within kf_fuse_gate moves along the keyframe's ray by 1 / (n + 1) of the log ratio, its size with it, n its keyframes so far (GaussianMap.n_fused): its distance becomes the running mean over the keyframes that saw it, so that the map averages the priors' per-frame shape errors instead of keeping the seeding keyframe's (mapping moves a Gaussian only millimetres per keyframe; udgs_jax.slam.new_keyframe.fuse_map_depth).
 map_depth_fuse: false
-# map_depth_fuse at every tracked frame with depth too (its tracked depth, the map rendered at its pose), not only at keyframes.
-map_fuse_frames: false
 # A new keyframe's depth (target and seeds) is its prior with the shape corrected by multi-view stereo against the previous keyframes at their tracked poses (udgs_jax.depth.multiview: a ZNCC depth sweep around the prior, the confident pixels spread by normalised convolution).
 kf_depth_mvs: false
 # Previous keyframes the sweep scores against (kf_depth_mvs); a pixel is kept where two agree.

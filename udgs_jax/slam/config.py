@@ -123,7 +123,6 @@ DOCS: dict[str, str] = {
     "far (GaussianMap.n_fused): its distance becomes the running mean over the keyframes that saw it, so that the map "
     "averages the priors' per-frame shape errors instead of keeping the seeding keyframe's (mapping moves a Gaussian "
     "only millimetres per keyframe; udgs_jax.slam.new_keyframe.fuse_map_depth).",
-    "map_fuse_frames": "map_depth_fuse at every tracked frame with depth too (its tracked depth, the map rendered at its pose), not only at keyframes.",
     "kf_fuse_weight": "Weight of the map's depth relative to the prior's in kf_depth_fuse.",
     "kf_fuse_gate": "kf_depth_fuse only where the map's and the prior's depths differ by less than this fraction.",
     "kf_depth_mvs": "A new keyframe's depth (target and seeds) is its prior with the shape corrected by multi-view "
@@ -290,7 +289,6 @@ class SlamConfig:
     kf_fuse_weight: float = 1.0
     kf_fuse_gate: float = 0.2
     map_depth_fuse: bool = False
-    map_fuse_frames: bool = False
     kf_depth_mvs: bool = False
     mvs_sources: int = 3
     mvs_hypotheses: int = 48
@@ -481,6 +479,13 @@ MONOCULAR: dict[str, Any] = {
     "geo_kernel": "cauchy",
     # a keyframe's depth target becomes the prior fused with the multi-view map
     "kf_depth_fuse": True,
+    # ... and the map's Gaussians that a new keyframe sees take its depth into a running mean
+    # (mapping alone moves them by millimetres per keyframe: each kept the warp of the
+    # keyframe that seeded it). Simulated 0.08 prior, 320x240, seeds 0 / 1 / 2 (experiments/
+    # results/prior_study.md, 2026-12-24 seventh): fr3_teddy 1.022 / 0.547 / 1.392 -> 0.923 /
+    # 0.584 / 1.050 cm, PSNR within 0.02 dB; fr1_xyz 0.364 / 0.297 / 0.292 -> 0.294 / 0.288 /
+    # 0.293 cm, +0.35-0.58 dB; fr1_xyz FastDepth 0.283 -> 0.281 cm, 24.88 -> 24.98 dB
+    "map_depth_fuse": True,
     # ... and, before that, the prior with its shape corrected by a depth sweep against the
     # neighbouring keyframes (experiments/results/multiview.md: fr3_teddy 60 frames 6.5 ->
     # 2.5 cm and 23.7 -> 27.5 dB, fr1_xyz 0.56 -> 0.52 cm and 20.5 -> 23.8 dB; over all 200

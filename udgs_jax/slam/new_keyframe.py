@@ -209,7 +209,7 @@ def reseat_gaussians(state: SlamState, j: int, d_old: jnp.ndarray, d_new: jnp.nd
 
 def fuse_map_depth(state: SlamState, depth: np.ndarray, valid: np.ndarray, T_cw: np.ndarray, alpha: np.ndarray,
                    depth_render: np.ndarray, cam: Camera, gate: float, front_tol: float = 0.05,
-                   max_n: int = 1 << 20, reset_moments: bool = True) -> tuple[SlamState, int]:
+                   max_n: int = 1 << 20) -> tuple[SlamState, int]:
     """``map_depth_fuse``: the map's surface seen by a new keyframe (at ``T_cw``, float64
     [4, 4]; ``depth``, ``valid`` [H, W] its depth target; ``alpha``, ``depth_render`` [H, W]
     the map rendered there) takes that keyframe's depth into a running mean.
@@ -257,8 +257,6 @@ def fuse_map_depth(state: SlamState, depth: np.ndarray, valid: np.ndarray, T_cw:
     log_scales[idx] += step.astype(np.float32)[:, None]
     n_fused[idx] = np.maximum(n_fused[idx], 1) + 1
     gmap = g.replace(means=jnp.asarray(means), log_scales=jnp.asarray(log_scales), n_fused=jnp.asarray(n_fused))
-    if not reset_moments:
-        return state.replace(gmap=gmap), int(len(idx))
     return _edited(state, gmap, idx, False, None), int(len(idx))
 
 

@@ -273,6 +273,7 @@ def _next_frame(ss: Session, frame: Frame, fd: FrameData, times: dict, t0: float
                     out = render_view(state.gmap, jnp.asarray(pose_cw, jnp.float32), cam, rs_twist=tw)
                     alpha, depth_render, color_render = out.alpha, out.depth, out.color
         if cfg.map_depth_fuse:
+            # before the seeding, which then judges what is new against the moved map
             state, info_d["map_fused"] = fuse_map_depth(state, np.asarray(kf_depth), np.asarray(fd.depth_valid),
                                                        pose_cw, np.asarray(alpha), np.asarray(depth_render), cam,
                                                        cfg.kf_fuse_gate)
@@ -299,17 +300,13 @@ def _next_frame(ss: Session, frame: Frame, fd: FrameData, times: dict, t0: float
         state = state.replace(pose=state.kfs.poses[host.n_keyframes - 1])
         info_d["map_loss"] = float(mloss)
         times["map"] += time.perf_counter() - t0
-    elif cfg.map_depth_fuse and cfg.map_fuse_frames and has_depth and tracking == OK:
-        state, info_d["map_fused"] = fuse_map_depth(state, np.asarray(info.depth), np.asarray(fd.depth_valid), pose_cw,
-                                                   np.asarray(info.alpha), np.asarray(info.depth_render), cam,
-                                                   cfg.kf_fuse_gate, reset_moments=False)
-    if not kf and cfg.map_iters_frame > 0:
+    elif cfg.map_iters_frame > 0:
         times["host"] += time.perf_counter() - t0
         t0 = time.perf_counter()
         state, _ = map_step(state, cfg.map_iters_frame, cam, cfg, False)
         jax.block_until_ready(state.gmap.means)
         times["map"] += time.perf_counter() - t0
-    elif not kf:
+    else:
         times["host"] += time.perf_counter() - t0
     return state, host, info_d, pose_cw
 
