@@ -2,8 +2,10 @@
 
 In order, each in one function: with ``kf_depth_mvs`` the keyframe's depth is first
 corrected by a multi-view sweep against the previous keyframes (:func:`multiview_depth`);
-the keyframe goes into its buffer slot (the buffer doubles when full), densification where
-mapping's view-space gradients say the map is under-reconstructed, seeding where the map
+with ``map_depth_fuse`` the map's surface that it sees takes its depth into a running
+mean (:func:`fuse_map_depth`); the keyframe goes into its buffer slot (the buffer doubles
+when full), densification where mapping's view-space gradients say the map is
+under-reconstructed, seeding where the map
 does not explain the frame (the map doubles when full, nothing is dropped), pruning, and
 the local window update; with ``kf_depth_mvs`` the keyframe two before it is then swept
 again against the two that follow it (:func:`resweep_keyframe`; with ``mvs_reseat`` before
@@ -208,8 +210,8 @@ def reseat_gaussians(state: SlamState, j: int, d_old: jnp.ndarray, d_new: jnp.nd
 
 
 def fuse_map_depth(state: SlamState, depth: np.ndarray, valid: np.ndarray, T_cw: np.ndarray, alpha: np.ndarray,
-                   depth_render: np.ndarray, cam: Camera, gate: float, front_tol: float = 0.05,
-                   max_n: int = 1 << 20) -> tuple[SlamState, int]:
+                   depth_render: np.ndarray, cam: Camera, gate: float,
+                   front_tol: float = 0.05) -> tuple[SlamState, int]:
     """``map_depth_fuse``: the map's surface seen by a new keyframe (at ``T_cw``, float64
     [4, 4]; ``depth``, ``valid`` [H, W] its depth target; ``alpha``, ``depth_render`` [H, W]
     the map rendered there) takes that keyframe's depth into a running mean.
@@ -219,7 +221,7 @@ def fuse_map_depth(state: SlamState, depth: np.ndarray, valid: np.ndarray, T_cw:
     rendered depth (it is the visible surface there, not something hidden behind it) and
     the keyframe's depth ``D`` within ``gate`` of ``z`` (beyond it one of them is wrong about
     an edge or an occlusion). It moves along the keyframe's ray by ``exp(r / (n + 1))``,
-    ``r = log(D / z)``, ``n`` its ``n_fused`` (capped at ``max_n``), and its size with it, so
+    ``r = log(D / z)``, ``n`` its ``n_fused``, and its size with it, so
     that it keeps its footprint; ``n_fused`` then counts one more.
 
     Why: a Gaussian is seeded at one keyframe's prior and mapping moves it by millimetres
@@ -249,7 +251,7 @@ def fuse_map_depth(state: SlamState, depth: np.ndarray, valid: np.ndarray, T_cw:
     idx, r, pc = idx[ok], r[ok], pc[ok]
     if len(idx) == 0:
         return state, 0
-    n = np.minimum(np.maximum(n_fused[idx], 1), max_n).astype(np.float64)
+    n = np.maximum(n_fused[idx], 1).astype(np.float64)
     step = r / (n + 1.0)
     xw = (pc * np.exp(step)[:, None] - T[:3, 3]) @ T[:3, :3]
     means, log_scales, n_fused = means.copy(), log_scales.copy(), n_fused.copy()
