@@ -122,7 +122,9 @@ DOCS: dict[str, str] = {
     "kf_fuse_gate moves along the keyframe's ray by 1 / (n + 1) of the log ratio, its size with it, n its keyframes so "
     "far (GaussianMap.n_fused): its distance becomes the running mean over the keyframes that saw it, so that the map "
     "averages the priors' per-frame shape errors instead of keeping the seeding keyframe's (mapping moves a Gaussian "
-    "only millimetres per keyframe; udgs_jax.slam.new_keyframe.fuse_map_depth).",
+    "only millimetres per keyframe; udgs_jax.slam.new_keyframe.fuse_map_depth). On in the monocular overlay; off for "
+    "sensor depth, whose error is no per-keyframe warp (fr3_teddy 200 frames: 0.509 -> 0.582 cm ATE Sim(3) with it; "
+    "experiments/results/prior_study.md, 2026-12-24 seventh).",
     "kf_fuse_weight": "Weight of the map's depth relative to the prior's in kf_depth_fuse.",
     "kf_fuse_gate": "kf_depth_fuse only where the map's and the prior's depths differ by less than this fraction.",
     "kf_depth_mvs": "A new keyframe's depth (target and seeds) is its prior with the shape corrected by multi-view "
