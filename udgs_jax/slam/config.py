@@ -486,7 +486,9 @@ MONOCULAR: dict[str, Any] = {
     # keyframe that seeded it). Simulated 0.08 prior, 320x240, seeds 0 / 1 / 2 (experiments/
     # results/prior_study.md, 2026-12-24 seventh): fr3_teddy 1.022 / 0.547 / 1.392 -> 0.923 /
     # 0.584 / 1.050 cm, PSNR within 0.02 dB; fr1_xyz 0.364 / 0.297 / 0.292 -> 0.294 / 0.288 /
-    # 0.293 cm, +0.35-0.58 dB; fr1_xyz FastDepth 0.283 -> 0.281 cm, 24.88 -> 24.98 dB
+    # 0.293 cm, +0.35-0.58 dB; fr1_xyz FastDepth 0.283 -> 0.281 cm, 24.88 -> 24.98 dB.
+    # fr3_teddy FastDepth, a failure either way: 11.25 -> 14.23 cm Sim(3), 18.97 -> 15.34 cm
+    # SE(3), scale 1.39 -> 1.12
     "map_depth_fuse": True,
     # ... and, before that, the prior with its shape corrected by a depth sweep against the
     # neighbouring keyframes (experiments/results/multiview.md: fr3_teddy 60 frames 6.5 ->
