@@ -351,3 +351,29 @@ def test_map_depth_fuse_averages_the_keyframes_shape_errors(frames):
         n_fused = np.asarray(g.n_fused)[np.asarray(g.active)]
         assert (n_fused.max() > 1) == fuse
     assert errs[True] < 0.8 * errs[False], errs
+
+
+@pytest.mark.parametrize("first", [False, True])
+def test_align_shape_takes_a_tilt_out_against_the_map(first):
+    """A wall at 3 m and a prior that reads it with a 10 % left-right tilt (and 1.2x its
+    scale): track_step's aligned depth (``align_shape_order`` 1, after or before the scale)
+    is the wall again, to the IRLS fit's precision."""
+    from udgs_jax import gaussians as G
+    from udgs_jax.geometry import Camera
+    from udgs_jax.slam.state import FrameData, init_state
+    from udgs_jax.slam.tracking import track_step
+
+    cam = Camera(70.0, 70.0, 39.5, 29.5, 80, 60)
+    g, _, _ = G.insert(G.empty_map(16384), _plane_gaussians(3.0, -0.05, 1.05, cam), 0, 0)
+    cfg = SlamConfig(progress=False, depth_filter=False, track_method="adam", track_iters=0, const_velocity=False,
+                     align_depth="scale", align_gain=1.0, align_max_step=0.0, align_shape_order=1,
+                     align_shape_first=first)
+    u = (np.arange(cam.width) + 0.5) / cam.width - 0.5
+    prior = 1.2 * 3.0 * np.exp(0.2 * u)[None, :] * np.ones((cam.height, 1))
+    fd = FrameData(jnp.full((cam.height, cam.width, 3), 0.5), jnp.asarray(prior, jnp.float32),
+                   jnp.ones((cam.height, cam.width), bool), jnp.ones((cam.height, cam.width), bool))
+    _, info = track_step(init_state(cam, cfg).replace(gmap=g), fd, cam, cfg)
+    d = np.asarray(info.depth)[2:-2, 2:-2]  # the wall's Gaussians thin out at the border
+    np.testing.assert_allclose(d, 3.0, rtol=0.01)
+    _, raw = track_step(init_state(cam, cfg).replace(gmap=g), fd, cam, cfg.replace(align_shape_order=0))
+    assert np.abs(np.asarray(raw.depth)[2:-2, 2:-2] / 3.0 - 1.0).max() > 0.08  # the scale alone leaves the tilt

@@ -30,7 +30,7 @@ align_gain: 1.0
 align_max_step: 0.0
 # ... and then decays by this fraction per frame towards the network's own scale (0 = no decay).
 align_leak: 0.0
-# With align_depth, also take out the prediction's low-order shape error against the map: a robust (Cauchy IRLS) fit of log(D_map / D) over the opaque pixels at the predicted pose to the image-centred polynomials of total degree 1 .. this in the normalised pixel coordinates (1: a tilt, 2: also the quadratic bend; udgs_jax.slam.tracking.measure_log_shape), the constant left to the scale; 0 = off.
+# With align_depth, also take out the prediction's low-order shape error against the map: a robust (Cauchy IRLS) fit of log(D_map / D) over the opaque pixels at the predicted pose to the image-centred polynomials of total degree 1 .. this in the normalised pixel coordinates (1: a tilt, 2: also the quadratic bend; udgs_jax.slam.tracking.measure_log_shape), the constant left to the scale; 0 = off. Measured worse with the simulated 0.08 prior on fr3_teddy (1.39 -> 1.47-1.85 cm ATE Sim(3), experiments/results/prior_study.md, 2026-12-24 seventh): the keyframes then take on the first keyframes' bend.
 align_shape_order: 0
 # ... the fitted log field clipped to +- this (a correction beyond it is the map's or the pose's error, not the prior's).
 align_shape_max: 0.15

@@ -37,7 +37,9 @@ DOCS: dict[str, str] = {
     "align_shape_order": "With align_depth, also take out the prediction's low-order shape error against the map: "
     "a robust (Cauchy IRLS) fit of log(D_map / D) over the opaque pixels at the predicted pose to the image-centred "
     "polynomials of total degree 1 .. this in the normalised pixel coordinates (1: a tilt, 2: also the quadratic "
-    "bend; udgs_jax.slam.tracking.measure_log_shape), the constant left to the scale; 0 = off.",
+    "bend; udgs_jax.slam.tracking.measure_log_shape), the constant left to the scale; 0 = off. Measured worse "
+    "with the simulated 0.08 prior on fr3_teddy (1.39 -> 1.47-1.85 cm ATE Sim(3), experiments/results/prior_study.md, "
+    "2026-12-24 seventh): the keyframes then take on the first keyframes' bend.",
     "align_shape_first": "Take the shape error out before the scale is measured (the scale then sees the corrected prediction), else after.",
     "align_shape_max": "... the fitted log field clipped to +- this (a correction beyond it is the map's or the pose's error, not the prior's).",
     "prior_conf": "Per-pixel confidence of the depth prior weighting the geometric term: 'none', or 'map': "

@@ -158,7 +158,10 @@ def measure_log_shape(out, depth, valid, order: int, alpha_min: float = 0.95, it
     wall; experiments/results/prior_study.md: the simulated prior's smooth warp makes the
     trajectory's local scale wander by 5-6 % on fr3_teddy). A keyframe that seeds and fits
     its part of the map with its own bend disagrees with its neighbours' and the tracker
-    follows whichever it sees; fitted to the map first, the keyframes agree.
+    follows whichever it sees; fitted to the map first, the keyframes agree. Measured worse
+    there (1.39 -> 1.47-1.85 cm, prior_study.md, 2026-12-24 seventh): they then agree with
+    the first keyframes' bend, which the map hands on; ``map_depth_fuse``, which averages
+    the keyframes instead, took it to 1.05 cm.
     """
     h, w = depth.shape
     B = shape_basis(h, w, order)
@@ -180,6 +183,14 @@ def measure_log_shape(out, depth, valid, order: int, alpha_min: float = 0.95, it
     good = (n >= 1000) & jnp.all(jnp.isfinite(c))
     c = jnp.where(good, c[1:], 0.0)
     return c, jnp.tensordot(c, B, axes=1), n
+
+
+def without_shape_error(out, depth, valid, cfg):
+    """``depth`` [H, W] times ``exp(field)`` of :func:`measure_log_shape` against the render
+    ``out`` (``align_shape_order``; the field clipped to ``+-align_shape_max``), 0 where invalid."""
+    _, field, _ = measure_log_shape(out, depth, valid, cfg.align_shape_order)
+    field = jnp.clip(field, -cfg.align_shape_max, cfg.align_shape_max)
+    return jnp.where(valid, depth * jnp.exp(field), 0.0)
 
 
 def shift_given_scale(out, depth, valid, s, alpha_min: float = 0.95):
@@ -590,9 +601,7 @@ def track_step(state: SlamState, frame: FrameData, cam: Camera, cfg: SlamConfig)
     out0 = render(*gs, cam, T_init) if (cfg.align_depth != "none" or cfg.prior_conf != "none") else None
     plain = cfg.align_gain == 1 and cfg.align_max_step == 0 and cfg.align_anchor_kfs == 0
     if cfg.align_depth != "none" and cfg.align_shape_order > 0 and cfg.align_shape_first:
-        _, field, _ = measure_log_shape(out0, depth, frame.depth_valid, cfg.align_shape_order)
-        field = jnp.clip(field, -cfg.align_shape_max, cfg.align_shape_max)
-        depth = jnp.where(frame.depth_valid, depth * jnp.exp(field), 0.0)
+        depth = without_shape_error(out0, depth, frame.depth_valid, cfg)
     if cfg.align_depth != "none" and plain:  # each frame on its own
         s, sh = align_depth(out0, depth, frame.depth_valid, cfg.align_depth)
         log_s = jnp.log(s)
@@ -626,9 +635,7 @@ def track_step(state: SlamState, frame: FrameData, cam: Camera, cfg: SlamConfig)
     if cfg.align_depth != "none":
         depth = jnp.where(frame.depth_valid, s * depth + sh, 0.0)
         if cfg.align_shape_order > 0 and not cfg.align_shape_first:
-            _, field, _ = measure_log_shape(out0, depth, frame.depth_valid, cfg.align_shape_order)
-            field = jnp.clip(field, -cfg.align_shape_max, cfg.align_shape_max)
-            depth = jnp.where(frame.depth_valid, depth * jnp.exp(field), 0.0)
+            depth = without_shape_error(out0, depth, frame.depth_valid, cfg)
     w = frame.depth_weight
     if out0 is not None:  # the prior's reliability q is reported (mvs_keep_scale_q) with or without its weights
         wc, q = prior_confidence(out0, depth, frame.depth_valid, cfg.prior_conf_tau)
