@@ -159,6 +159,19 @@ def resweep_keyframe(state: SlamState, n_keyframes: int, cam: Camera, cfg: SlamC
     return state, {f"resweep_{k[4:]}": v for k, v in st.items()}
 
 
+def _pixels(means: np.ndarray, T_cw: np.ndarray, cam: Camera):
+    """Gaussian centres [M, 3] in the camera ``T_cw`` (float64 [4, 4]): ``(pc [M, 3] float64
+    camera coordinates, iu, iv [M] int64 nearest pixel (pixel centres at integers), clipped
+    into the image, inside [M] bool: in front of the camera and in the image)``."""
+    pc = means.astype(np.float64) @ T_cw[:3, :3].T + T_cw[:3, 3]
+    z = pc[:, 2]
+    zs = np.where(z > 1e-6, z, 1.0)
+    iu = np.rint(cam.fx * pc[:, 0] / zs + cam.cx).astype(np.int64)
+    iv = np.rint(cam.fy * pc[:, 1] / zs + cam.cy).astype(np.int64)
+    inside = (z > 1e-6) & (iu >= 0) & (iu < cam.width) & (iv >= 0) & (iv < cam.height)
+    return pc, np.clip(iu, 0, cam.width - 1), np.clip(iv, 0, cam.height - 1), inside
+
+
 def reseat_gaussians(state: SlamState, j: int, d_old: jnp.ndarray, d_new: jnp.ndarray, cam: Camera,
                      smooth: float = 0.0, min_log: float = 0.0, max_factor: float = 2.0) -> tuple[SlamState, int]:
     """The Gaussians keyframe ``j`` seeded follow its depth target from ``d_old`` to
@@ -179,12 +192,7 @@ def reseat_gaussians(state: SlamState, j: int, d_old: jnp.ndarray, d_new: jnp.nd
     if len(idx) == 0:
         return state, 0
     T = np.asarray(state.kfs.poses[j], np.float64)
-    pc = means[idx].astype(np.float64) @ T[:3, :3].T + T[:3, 3]
-    z = pc[:, 2]
-    zs = np.where(z > 1e-6, z, 1.0)
-    iu = np.rint(cam.fx * pc[:, 0] / zs + cam.cx).astype(np.int64)
-    iv = np.rint(cam.fy * pc[:, 1] / zs + cam.cy).astype(np.int64)
-    inside = (z > 1e-6) & (iu >= 0) & (iu < cam.width) & (iv >= 0) & (iv < cam.height)
+    pc, iu, iv, inside = _pixels(means[idx], T, cam)
     d0, d1 = np.asarray(d_old, np.float64), np.asarray(d_new, np.float64)
     both = (d0 > 0) & (d1 > 0)
     logr = np.where(both, np.log(np.where(both, d1, 1.0) / np.where(both, d0, 1.0)), 0.0)
@@ -193,7 +201,6 @@ def reseat_gaussians(state: SlamState, j: int, d_old: jnp.ndarray, d_new: jnp.nd
 
         w = cv2.GaussianBlur(both.astype(np.float64), (0, 0), smooth)
         logr = np.where(both, cv2.GaussianBlur(logr, (0, 0), smooth) / np.maximum(w, 1e-6), 0.0)
-    iu, iv = np.clip(iu, 0, cam.width - 1), np.clip(iv, 0, cam.height - 1)
     ok = inside & both[iv, iu]
     r = np.clip(np.exp(np.where(ok, logr[iv, iu], 0.0)), 1.0 / max_factor, max_factor)
     moved = ok & (np.abs(np.log(r)) > max(min_log, 1e-4))
@@ -235,13 +242,9 @@ def fuse_map_depth(state: SlamState, depth: np.ndarray, valid: np.ndarray, T_cw:
     if len(idx) == 0:
         return state, 0
     T = np.asarray(T_cw, np.float64)
-    pc = means[idx].astype(np.float64) @ T[:3, :3].T + T[:3, 3]
+    pc, iu, iv, inside = _pixels(means[idx], T, cam)
     z = pc[:, 2]
-    zs = np.where(z > 1e-6, z, 1.0)
-    iu = np.rint(cam.fx * pc[:, 0] / zs + cam.cx).astype(np.int64)  # pixel centres at integers
-    iv = np.rint(cam.fy * pc[:, 1] / zs + cam.cy).astype(np.int64)
-    inside = (z > 1e-6) & (iu >= 0) & (iu < cam.width) & (iv >= 0) & (iv < cam.height)
-    iu, iv = np.clip(iu, 0, cam.width - 1), np.clip(iv, 0, cam.height - 1)
+    zs = np.where(inside, z, 1.0)
     a = np.asarray(alpha, np.float64)[iv, iu]
     d_map = np.asarray(depth_render, np.float64)[iv, iu] / np.maximum(a, 1e-6)
     d = np.asarray(depth, np.float64)[iv, iu]

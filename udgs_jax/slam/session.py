@@ -269,18 +269,14 @@ def _next_frame(ss: Session, frame: Frame, fd: FrameData, times: dict, t0: float
                                               pending=(host.n_keyframes, fd.rgb, pose_cw))
                 info_d.update(mvs)
                 if mvs.get("resweep_reseated"):
-                    tw = None if cfg.map_readout == 0 else cfg.map_readout * se3_log_jit(state.velocity)
-                    out = render_view(state.gmap, jnp.asarray(pose_cw, jnp.float32), cam, rs_twist=tw)
-                    alpha, depth_render, color_render = out.alpha, out.depth, out.color
+                    alpha, depth_render, color_render = _render_moved(state, pose_cw, cam, cfg)
         if cfg.map_depth_fuse:
             # before the seeding, which then judges what is new against the moved map
             state, info_d["map_fused"] = fuse_map_depth(state, np.asarray(kf_depth), np.asarray(fd.depth_valid),
                                                        pose_cw, np.asarray(alpha), np.asarray(depth_render), cam,
                                                        cfg.kf_fuse_gate)
             if info_d["map_fused"]:
-                tw = None if cfg.map_readout == 0 else cfg.map_readout * se3_log_jit(state.velocity)
-                out = render_view(state.gmap, jnp.asarray(pose_cw, jnp.float32), cam, rs_twist=tw)
-                alpha, depth_render, color_render = out.alpha, out.depth, out.color
+                alpha, depth_render, color_render = _render_moved(state, pose_cw, cam, cfg)
         # a reliable prior's disagreement with the map is new surface; an unreliable one's
         # counts only where the map's colour is off too (insert_color_err)
         color_err = cfg.insert_color_err if (cfg.insert_color_all or not keep) else 0.0
@@ -309,6 +305,14 @@ def _next_frame(ss: Session, frame: Frame, fd: FrameData, times: dict, t0: float
     else:
         times["host"] += time.perf_counter() - t0
     return state, host, info_d, pose_cw
+
+
+def _render_moved(state: SlamState, pose_cw: np.ndarray, cam: Camera, cfg: SlamConfig):
+    """``(alpha, depth, color)`` of the map rendered at the new keyframe (its own shutter)
+    after an edit moved Gaussians, for the insertion to judge against the moved map."""
+    tw = None if cfg.map_readout == 0 else cfg.map_readout * se3_log_jit(state.velocity)
+    out = render_view(state.gmap, jnp.asarray(pose_cw, jnp.float32), cam, rs_twist=tw)
+    return out.alpha, out.depth, out.color
 
 
 def tracking_check(info: TrackInfo, state: SlamState, fd: FrameData, cfg: SlamConfig) -> tuple[bool, float]:
